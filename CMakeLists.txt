@@ -1,0 +1,42 @@
+cmake_minimum_required(VERSION 3.25)
+project(rivermap VERSION 0.1.0 LANGUAGES C CXX)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+
+option(RIVERMAP_BUILD_TESTS "Build the test suite" ON)
+option(RIVERMAP_BUILD_BENCHMARKS "Build the Google Benchmark programs" ON)
+option(RIVERMAP_BUILD_FUZZERS "Build libFuzzer targets (needs clang)" OFF)
+
+include(cmake/RivermapTargets.cmake)
+
+find_package(fastcdr REQUIRED)
+find_package(fastrtps REQUIRED)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(YAMLCPP REQUIRED IMPORTED_TARGET yaml-cpp)
+pkg_check_modules(ZSTD REQUIRED IMPORTED_TARGET libzstd)
+pkg_check_modules(LZ4 REQUIRED IMPORTED_TARGET liblz4)
+find_package(Threads REQUIRED)
+
+if(RIVERMAP_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED)
+  include(GoogleTest)
+  add_subdirectory(tests/support)
+endif()
+if(RIVERMAP_BUILD_BENCHMARKS)
+  find_package(benchmark REQUIRED)
+endif()
+
+add_subdirectory(idl)
+add_subdirectory(platform)
+add_subdirectory(modules)
+add_subdirectory(drivers)
+add_subdirectory(tools)
+if(RIVERMAP_BUILD_TESTS)
+  add_subdirectory(tests)
+endif()
+

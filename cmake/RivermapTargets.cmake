@@ -1,0 +1,33 @@
+# Project-wide target helpers. Project code builds with strict warnings as
+# errors; generated code (fastddsgen output) is compiled without them.
+
+set(RIVERMAP_WARNINGS -Wall -Wextra -Wpedantic -Werror)
+
+# rivermap_library(NAME SOURCES... [DEPS ...])
+function(rivermap_library name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;DEPS" ${ARGN})
+  add_library(${name} STATIC ${ARG_SOURCES})
+  target_compile_options(${name} PRIVATE ${RIVERMAP_WARNINGS})
+  target_include_directories(${name} PUBLIC ${PROJECT_SOURCE_DIR})
+  target_link_libraries(${name} PUBLIC ${ARG_DEPS})
+endfunction()
+
+# rivermap_test(NAME SOURCES... [DEPS ...]) - one gtest binary, registered with ctest.
+function(rivermap_test name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;DEPS" ${ARGN})
+  add_executable(${name} ${ARG_SOURCES})
+  target_compile_options(${name} PRIVATE ${RIVERMAP_WARNINGS})
+  target_link_libraries(${name} PRIVATE ${ARG_DEPS} rivermap_test_support GTest::gtest GTest::gmock GTest::gtest_main)
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
+endfunction()
+
+# rivermap_benchmark(NAME SOURCES... [DEPS ...])
+function(rivermap_benchmark name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;DEPS" ${ARGN})
+  if(NOT RIVERMAP_BUILD_BENCHMARKS)
+    return()
+  endif()
+  add_executable(${name} ${ARG_SOURCES})
+  target_compile_options(${name} PRIVATE ${RIVERMAP_WARNINGS})
+  target_link_libraries(${name} PRIVATE ${ARG_DEPS} benchmark::benchmark)
+endfunction()

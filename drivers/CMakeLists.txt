@@ -1,0 +1,1 @@
+# drivers/: hardware seams (Hokuyo SCIP 2.0, GPIO encoder, V4L2, Aravis) arrive with issue 7.

@@ -1,0 +1,5 @@
+# modules/: one folder per module (header = specification, source, tests).
+add_subdirectory(sensor_watchdog)
+
+# The module graph that `rivermap run` builds, in configure order.
+rivermap_library(rivermap_modules SOURCES registry.cpp DEPS rivermap_sensor_watchdog)

@@ -1,0 +1,2 @@
+add_subdirectory(rivermap)
+add_subdirectory(bench)

@@ -1,0 +1,1 @@
+# Google Benchmark programs; figures go to docs/benchmarks.md.
