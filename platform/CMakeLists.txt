@@ -6,8 +6,21 @@ rivermap_library(rivermap_clock SOURCES clock/clock.cpp)
 add_subdirectory(mcap)
 add_subdirectory(config)
 
+# The allocation hook: an object library so that its operator new
+# replacement is always linked (a static archive member could be skipped).
+add_library(rivermap_alloc_hook OBJECT runtime/alloc_hook.cpp)
+target_compile_options(rivermap_alloc_hook PRIVATE ${RIVERMAP_WARNINGS})
+target_include_directories(rivermap_alloc_hook PUBLIC ${PROJECT_SOURCE_DIR})
+# Variant for test binaries: also counts malloc/calloc/realloc.
+add_library(rivermap_alloc_hook_test OBJECT runtime/alloc_hook.cpp)
+target_compile_options(rivermap_alloc_hook_test PRIVATE ${RIVERMAP_WARNINGS})
+target_include_directories(rivermap_alloc_hook_test PUBLIC ${PROJECT_SOURCE_DIR})
+if(NOT CMAKE_CXX_FLAGS MATCHES "sanitize")
+  target_compile_definitions(rivermap_alloc_hook_test PRIVATE RIVERMAP_WRAP_MALLOC)
+endif()
+
 rivermap_library(rivermap_runtime
-  SOURCES runtime/replay_scheduler.cpp runtime/health_state.cpp runtime/heap_usage.cpp
+  SOURCES runtime/replay_scheduler.cpp runtime/health_state.cpp
   DEPS rivermap_msgs rivermap_config rivermap_clock)
 rivermap_library(rivermap_record SOURCES record/recording.cpp DEPS rivermap_mcap rivermap_runtime)
 rivermap_library(rivermap_dds SOURCES dds/dds.cpp DEPS rivermap_msgs rivermap_config fastrtps)

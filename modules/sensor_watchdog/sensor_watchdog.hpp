@@ -10,9 +10,10 @@
 // Rate     check timer at check_rate_hz (default 10 Hz); input callbacks at
 //          the sensors' rates.
 // Frame    none (time only).
-// Memory   fixed tables of kStreams entries; budget 64 KiB including the
-//          runtime's subscription rings for the small sensor types (the laser
-//          ring is 2 x ~9 KB).
+// Memory   fixed tables of kStreams entries; budget 128 KiB, counting
+//          everything configure() requests: its config section and the
+//          runtime's subscription rings (two laser scans of ~17 KB reserved,
+//          plus a decode buffer per topic). Measured: 85,704 bytes.
 //
 // A stream is stale when no message arrived for stale_factor / rate_hz
 // seconds of mission time; it is back when a message arrives. GPS is allowed
@@ -69,7 +70,7 @@ class SensorWatchdog final : public runtime::Module {
   };
 
   runtime::ModuleSpec spec() const override {
-    return {.name = "sensor_watchdog", .thread = runtime::ThreadClass::kSafety, .memory_budget_bytes = 64 * 1024};
+    return {.name = "sensor_watchdog", .thread = runtime::ThreadClass::kSafety, .memory_budget_bytes = 128 * 1024};
   }
   Status configure(runtime::ModuleContext& ctx) override;
 

@@ -5,7 +5,7 @@
 #include <limits>
 #include <string>
 
-#include "platform/runtime/heap_usage.hpp"
+#include "platform/runtime/alloc_hook.hpp"
 
 namespace rivermap::runtime {
 
@@ -286,9 +286,11 @@ Status ReplayScheduler::configure() {
   if (!hp) return hp.status();
   for (auto& slot : im.modules) {
     im.contexts.push_back(std::make_unique<ModuleContext>(*slot, im.config));
-    const std::size_t before = heap_bytes_in_use();
+    // Bytes requested on this thread during configure: exact and
+    // deterministic (modules configure on the caller's thread).
+    const std::uint64_t before = thread_allocated_bytes();
     const Status st = slot->module->configure(*im.contexts.back());
-    const std::size_t after = heap_bytes_in_use();
+    const std::uint64_t after = thread_allocated_bytes();
     if (!st) return Status(st.code(), std::string(slot->spec.name) + ": " + st.message());
     slot->health.memory_budget_bytes = slot->spec.memory_budget_bytes;
     slot->health.memory_used_bytes = after > before ? after - before : 0;

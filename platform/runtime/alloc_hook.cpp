@@ -1,9 +1,13 @@
-// Global allocation hook. operator new is replaced (a C++-sanctioned
-// replacement point); malloc-family calls are counted by wrapping the glibc
-// symbols through the linker's --wrap, so both C and C++ allocations count.
-// Under ASan/TSan the sanitizer owns malloc, so only operator new is hooked
-// there; the operator new path is where all C++ containers allocate.
-#include "tests/support/alloc_counter.hpp"
+// Global allocation hook, linked into every rivermap program and test.
+// operator new is replaced (a C++-sanctioned replacement point) and counts,
+// per thread, the allocations and the bytes requested: the runtime checks a
+// module's configure() against its memory budget with the byte count (exact
+// and deterministic, unlike allocator statistics), and tests prove
+// allocation-free steps with the allocation count. In test binaries the
+// malloc family is counted too, by wrapping the glibc symbols with the
+// linker's --wrap (RIVERMAP_WRAP_MALLOC); under ASan/TSan the sanitizer owns
+// malloc, so only operator new is hooked there.
+#include "platform/runtime/alloc_hook.hpp"
 
 #include <cstdlib>
 #include <new>
@@ -17,21 +21,25 @@ extern "C" void* __real_malloc(std::size_t size);
 
 namespace {
 thread_local std::uint64_t g_thread_allocs = 0;
-}
+thread_local std::uint64_t g_thread_bytes = 0;
+}  // namespace
 
-namespace rivermap::test {
+namespace rivermap::runtime {
 std::uint64_t thread_allocation_count() { return g_thread_allocs; }
-}  // namespace rivermap::test
+std::uint64_t thread_allocated_bytes() { return g_thread_bytes; }
+}  // namespace rivermap::runtime
 
 namespace {
 void* counted_alloc(std::size_t size) {
   ++g_thread_allocs;
+  g_thread_bytes += size;
   void* p = RIVERMAP_RAW_MALLOC(size == 0 ? 1 : size);
   if (p == nullptr) throw std::bad_alloc();
   return p;
 }
 void* counted_aligned_alloc(std::size_t size, std::align_val_t align) {
   ++g_thread_allocs;
+  g_thread_bytes += size;
   const std::size_t a = static_cast<std::size_t>(align);
   const std::size_t rounded = ((size == 0 ? 1 : size) + a - 1) / a * a;
   void* p = std::aligned_alloc(a, rounded);
@@ -44,10 +52,12 @@ void* operator new(std::size_t size) { return counted_alloc(size); }
 void* operator new[](std::size_t size) { return counted_alloc(size); }
 void* operator new(std::size_t size, const std::nothrow_t&) noexcept {
   ++g_thread_allocs;
+  g_thread_bytes += size;
   return RIVERMAP_RAW_MALLOC(size == 0 ? 1 : size);
 }
 void* operator new[](std::size_t size, const std::nothrow_t&) noexcept {
   ++g_thread_allocs;
+  g_thread_bytes += size;
   return RIVERMAP_RAW_MALLOC(size == 0 ? 1 : size);
 }
 void* operator new(std::size_t size, std::align_val_t align) { return counted_aligned_alloc(size, align); }

@@ -1,0 +1,722 @@
+// Tests for rivermap::mcap: round trips, exact byte layout, truncation and
+// corruption recovery, and (when installed) cross-checks against the
+// reference Python reader.
+#include <gtest/gtest.h>
+
+#include <unistd.h>
+
+#include <algorithm>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <fstream>
+#include <map>
+#include <random>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "platform/mcap/crc32.hpp"
+#include "platform/mcap/mcap.hpp"
+
+namespace rivermap::mcap {
+namespace {
+
+using Bytes = std::vector<std::byte>;
+
+std::string temp_path(const std::string& name) {
+  return ::testing::TempDir() + "rivermap_mcap_" + std::to_string(::getpid()) + "_" + name + ".mcap";
+}
+
+Bytes read_file(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  std::string s((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+  Bytes b(s.size());
+  if (!s.empty()) std::memcpy(b.data(), s.data(), s.size());
+  return b;
+}
+
+void write_bytes(const std::string& path, std::span<const std::byte> b) {
+  std::ofstream f(path, std::ios::binary | std::ios::trunc);
+  f.write(reinterpret_cast<const char*>(b.data()), static_cast<std::streamsize>(b.size()));
+}
+
+uint64_t le(const Bytes& b, std::size_t at, int n) {
+  uint64_t v = 0;
+  for (int i = 0; i < n; ++i) v |= uint64_t{static_cast<uint8_t>(b.at(at + static_cast<std::size_t>(i)))} << (8 * i);
+  return v;
+}
+
+Bytes payload(uint32_t i, std::size_t size) {
+  Bytes p(size);
+  uint32_t x = i * 2654435761u + 12345u;
+  for (std::size_t k = 0; k < size; ++k) {
+    // Half structured, half noise: compressible but not trivially so.
+    x = x * 1103515245u + 12345u;
+    p[k] = std::byte(static_cast<uint8_t>((k % 2 == 0) ? (k / 7 + i) : (x >> 24)));
+  }
+  return p;
+}
+
+struct Expected {
+  uint16_t channel;
+  uint32_t sequence;
+  uint64_t log_time, publish_time;
+  Bytes data;
+  std::size_t order;  // write order
+};
+
+struct Written {
+  std::vector<Expected> messages;  // in write order
+  std::vector<uint16_t> channel_ids;
+  std::vector<uint16_t> schema_ids;
+};
+
+const char* kTopics[] = {"/lidar/scan", "/imu", "/camera/image"};
+
+// Writes `n` messages round-robin over three channels (two with schemas, one
+// without). Log times jitter so that the file order is not the time order,
+// and some times repeat.
+Written write_sample(const std::string& path, const WriterOptions& opts, uint32_t n, std::size_t msg_size = 100) {
+  Written w;
+  Writer writer;
+  EXPECT_TRUE(writer.open(path, opts).is_ok());
+  auto s1 = writer.add_schema("sensor_msgs/msg/LaserScan", "ros2msg", "float32[] ranges");
+  auto s2 = writer.add_schema("sensor_msgs/msg/Imu", "ros2msg", "float64 x");
+  EXPECT_TRUE(s1.is_ok() && s2.is_ok());
+  w.schema_ids = {*s1, *s2};
+  auto c1 = writer.add_channel(*s1, kTopics[0], "cdr", {{"offered_qos_profiles", "reliable"}});
+  auto c2 = writer.add_channel(*s2, kTopics[1], "cdr");
+  auto c3 = writer.add_channel(0, kTopics[2], "raw");
+  EXPECT_TRUE(c1.is_ok() && c2.is_ok() && c3.is_ok());
+  w.channel_ids = {*c1, *c2, *c3};
+  for (uint32_t i = 0; i < n; ++i) {
+    Expected e;
+    e.channel = w.channel_ids[i % 3];
+    e.sequence = i;
+    e.log_time = 1'000'000 + uint64_t{i} * 1000 + ((i % 4 == 1) ? 1500 : 0) - ((i % 5 == 3) ? 1000 : 0);
+    e.publish_time = e.log_time - 7;
+    e.data = payload(i, msg_size + (i % 13));
+    e.order = i;
+    EXPECT_TRUE(writer.write(e.channel, e.sequence, e.log_time, e.publish_time, e.data).is_ok());
+    w.messages.push_back(std::move(e));
+  }
+  EXPECT_TRUE(writer.close().is_ok());
+  return w;
+}
+
+std::vector<Expected> read_all(Reader& r) {
+  std::vector<Expected> out;
+  MessageView m;
+  while (r.next(m)) {
+    Expected e;
+    e.channel = m.channel_id;
+    e.sequence = m.sequence;
+    e.log_time = m.log_time_ns;
+    e.publish_time = m.publish_time_ns;
+    e.data.assign(m.data.begin(), m.data.end());
+    e.order = out.size();
+    out.push_back(std::move(e));
+  }
+  EXPECT_TRUE(r.last_status().is_ok()) << r.last_status().to_string();
+  return out;
+}
+
+// What the reader must deliver: the written messages in (log_time, write order).
+std::vector<Expected> time_ordered(std::vector<Expected> v) {
+  std::stable_sort(v.begin(), v.end(), [](const Expected& a, const Expected& b) { return a.log_time < b.log_time; });
+  return v;
+}
+
+void expect_same(const std::vector<Expected>& got, const std::vector<Expected>& want) {
+  ASSERT_EQ(got.size(), want.size());
+  for (std::size_t i = 0; i < got.size(); ++i) {
+    ASSERT_EQ(got[i].channel, want[i].channel) << i;
+    ASSERT_EQ(got[i].sequence, want[i].sequence) << i;
+    ASSERT_EQ(got[i].log_time, want[i].log_time) << i;
+    ASSERT_EQ(got[i].publish_time, want[i].publish_time) << i;
+    ASSERT_EQ(got[i].data, want[i].data) << i;
+  }
+}
+
+// ---- an independent walk of the top-level records, for the tests' own answers
+
+struct TopRecord {
+  uint8_t op;
+  std::size_t start, end;  // [start, end) including opcode and length
+};
+
+std::vector<TopRecord> top_records(const Bytes& f) {
+  std::vector<TopRecord> out;
+  std::size_t pos = 8;
+  while (pos + 9 <= f.size() - 8) {
+    const uint8_t op = static_cast<uint8_t>(f[pos]);
+    const std::size_t len = le(f, pos + 1, 8);
+    out.push_back({op, pos, pos + 9 + len});
+    pos += 9 + len;
+    if (op == 0x02) break;
+  }
+  return out;
+}
+
+struct ChunkAnswer {
+  std::size_t start, end;  // chunk record extent
+  std::size_t messages;    // from the MessageIndex records following it
+  std::size_t records_offset, records_size;
+};
+
+std::vector<ChunkAnswer> chunk_answers(const Bytes& f) {
+  std::vector<ChunkAnswer> out;
+  for (const TopRecord& r : top_records(f)) {
+    if (r.op == 0x06) {
+      const std::size_t comp_len = le(f, r.start + 9 + 28, 4);
+      const std::size_t rec_len_at = r.start + 9 + 32 + comp_len;
+      out.push_back({r.start, r.end, 0, rec_len_at + 8, static_cast<std::size_t>(le(f, rec_len_at, 8))});
+    } else if (r.op == 0x07 && !out.empty()) {
+      out.back().messages += le(f, r.start + 9 + 2, 4) / 16;
+    }
+  }
+  return out;
+}
+
+// ---- tests -----------------------------------------------------------------
+
+TEST(Crc32, KnownAnswers) {
+  const char* s = "123456789";
+  EXPECT_EQ(crc32(std::as_bytes(std::span(s, 9))), 0xCBF43926u);
+  EXPECT_EQ(crc32({}), 0u);
+  // Incremental equals one-shot at every split point.
+  const Bytes p = payload(3, 1000);
+  const uint32_t whole = crc32(p);
+  for (std::size_t split : {0u, 1u, 7u, 8u, 9u, 500u, 999u, 1000u}) {
+    Crc32 c;
+    c.update(std::span(p).subspan(0, split));
+    c.update(std::span(p).subspan(split));
+    EXPECT_EQ(c.value(), whole) << split;
+  }
+}
+
+struct RoundTripCase {
+  const char* name;
+  Compression compression;
+  bool chunks;
+};
+
+class RoundTrip : public ::testing::TestWithParam<RoundTripCase> {};
+
+TEST_P(RoundTrip, EveryMessageComesBackInTimeOrder) {
+  const auto& pc = GetParam();
+  WriterOptions opts;
+  opts.profile = "ros2";
+  opts.compression = pc.compression;
+  opts.use_chunks = pc.chunks;
+  opts.chunk_size_bytes = 4096;
+  const std::string path = temp_path(std::string("rt_") + pc.name);
+  const Written w = write_sample(path, opts, 600);
+
+  Reader r;
+  ASSERT_TRUE(r.open(path).is_ok());
+  EXPECT_TRUE(r.recovery().summary_present);
+  EXPECT_FALSE(r.recovery().truncated);
+  EXPECT_FALSE(r.recovery().data_crc_mismatch);
+  EXPECT_EQ(r.recovery().chunks_lost, 0u);
+  EXPECT_EQ(r.recovery().bytes_unreadable, 0u);
+  EXPECT_EQ(r.recovery().detail, "");
+  EXPECT_EQ(r.profile(), "ros2");
+  EXPECT_EQ(r.library(), "rivermap");
+
+  ASSERT_EQ(r.schemas().size(), 2u);
+  EXPECT_EQ(r.schemas()[0].id, 1u);
+  EXPECT_EQ(r.schemas()[0].name, "sensor_msgs/msg/LaserScan");
+  EXPECT_EQ(r.schemas()[0].encoding, "ros2msg");
+  EXPECT_EQ(r.schemas()[0].data, "float32[] ranges");
+  EXPECT_EQ(r.schemas()[1].id, 2u);
+  ASSERT_EQ(r.channels().size(), 3u);
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_EQ(r.channels()[static_cast<std::size_t>(i)].id, w.channel_ids[static_cast<std::size_t>(i)]);
+    EXPECT_EQ(r.channels()[static_cast<std::size_t>(i)].topic, kTopics[i]);
+  }
+  EXPECT_EQ(r.channels()[0].schema_id, 1u);
+  EXPECT_EQ(r.channels()[2].schema_id, 0u);
+  EXPECT_EQ(r.channels()[2].message_encoding, "raw");
+  ASSERT_EQ(r.channels()[0].metadata.size(), 1u);
+  EXPECT_EQ(r.channels()[0].metadata[0].first, "offered_qos_profiles");
+  EXPECT_EQ(r.channels()[0].metadata[0].second, "reliable");
+
+  EXPECT_EQ(r.message_count(), 600u);
+  EXPECT_EQ(r.readable_message_count(), 600u);
+  for (uint16_t ch : w.channel_ids) EXPECT_EQ(r.message_count(ch), 200u);
+  EXPECT_EQ(r.message_count(uint16_t{99}), 0u);
+  uint64_t lo = UINT64_MAX, hi = 0;
+  for (const auto& e : w.messages) {
+    lo = std::min(lo, e.log_time);
+    hi = std::max(hi, e.log_time);
+  }
+  EXPECT_EQ(r.start_time_ns(), lo);
+  EXPECT_EQ(r.end_time_ns(), hi);
+
+  const auto got = read_all(r);
+  expect_same(got, time_ordered(w.messages));
+  for (std::size_t i = 1; i < got.size(); ++i) ASSERT_LE(got[i - 1].log_time, got[i].log_time);
+
+  if (pc.chunks) {
+    EXPECT_GT(chunk_answers(read_file(path)).size(), 5u);
+  }
+
+  ASSERT_TRUE(r.rewind().is_ok());
+  EXPECT_EQ(read_all(r).size(), 600u);
+  std::remove(path.c_str());
+}
+
+INSTANTIATE_TEST_SUITE_P(Compressions, RoundTrip,
+                         ::testing::Values(RoundTripCase{"none", Compression::kNone, true},
+                                           RoundTripCase{"zstd", Compression::kZstd, true},
+                                           RoundTripCase{"lz4", Compression::kLz4, true},
+                                           RoundTripCase{"unchunked", Compression::kZstd, false}),
+                         [](const auto& info) { return std::string(info.param.name); });
+
+TEST(RoundTrip, LargeMessagesEachInTheirOwnChunk) {
+  for (Compression c : {Compression::kNone, Compression::kZstd, Compression::kLz4}) {
+    WriterOptions opts;
+    opts.compression = c;
+    const std::string path = temp_path("large");
+    const Written w = write_sample(path, opts, 6, 1 << 20);
+    Reader r;
+    ASSERT_TRUE(r.open(path).is_ok());
+    EXPECT_EQ(chunk_answers(read_file(path)).size(), 6u);
+    expect_same(read_all(r), time_ordered(w.messages));
+    std::remove(path.c_str());
+  }
+}
+
+TEST(RoundTrip, EmptyFileAndResidencyBudget) {
+  const std::string path = temp_path("empty");
+  {
+    Writer w;
+    ASSERT_TRUE(w.open(path, {}).is_ok());
+    ASSERT_TRUE(w.close().is_ok());
+  }
+  Reader r;
+  ASSERT_TRUE(r.open(path).is_ok());
+  EXPECT_EQ(r.message_count(), 0u);
+  EXPECT_TRUE(r.recovery().summary_present);
+  MessageView m;
+  EXPECT_FALSE(r.next(m));
+  EXPECT_TRUE(r.last_status().is_ok());
+
+  // A zero residency budget forces every chunk to be decompressed again on read.
+  WriterOptions opts;
+  opts.chunk_size_bytes = 2000;
+  const Written w = write_sample(path, opts, 300);
+  ReaderOptions ro;
+  ro.resident_decompressed_budget_bytes = 0;
+  Reader r2(ro);
+  ASSERT_TRUE(r2.open(path).is_ok());
+  expect_same(read_all(r2), time_ordered(w.messages));
+  std::remove(path.c_str());
+}
+
+TEST(Writer, RejectsUnknownIdsAndUseWhenClosed) {
+  const std::string path = temp_path("errors");
+  Writer w;
+  EXPECT_EQ(w.write(1, 0, 0, 0, {}).code(), ErrorCode::kInvalidArgument);
+  ASSERT_TRUE(w.open(path, {}).is_ok());
+  EXPECT_EQ(w.add_channel(5, "/x", "raw").status().code(), ErrorCode::kInvalidArgument);
+  auto ch = w.add_channel(0, "/x", "raw");
+  ASSERT_TRUE(ch.is_ok());
+  EXPECT_EQ(*ch, 1u);
+  EXPECT_EQ(w.write(2, 0, 0, 0, {}).code(), ErrorCode::kInvalidArgument);
+  EXPECT_EQ(w.write(0, 0, 0, 0, {}).code(), ErrorCode::kInvalidArgument);
+  EXPECT_TRUE(w.write(1, 0, 0, 0, {}).is_ok());
+  ASSERT_TRUE(w.close().is_ok());
+  EXPECT_EQ(w.close().code(), ErrorCode::kInvalidArgument);
+  EXPECT_EQ(Writer().open("/nonexistent-dir-rivermap/x.mcap", {}).code(), ErrorCode::kNotFound);
+  std::remove(path.c_str());
+}
+
+// Exact bytes of a tiny unchunked file, computed by hand from the spec.
+TEST(Layout, TinyUnchunkedFileBytes) {
+  const std::string path = temp_path("layout");
+  {
+    WriterOptions opts;
+    opts.use_chunks = false;
+    opts.profile = "";
+    opts.library = "rivermap";
+    Writer w;
+    ASSERT_TRUE(w.open(path, opts).is_ok());
+    auto s = w.add_schema("S", "e", "d");
+    ASSERT_TRUE(s.is_ok());
+    EXPECT_EQ(*s, 1u);
+    auto c = w.add_channel(*s, "/t", "raw");
+    ASSERT_TRUE(c.is_ok());
+    const std::byte data[] = {std::byte{0xAA}, std::byte{0xBB}};
+    ASSERT_TRUE(w.write(*c, 7, 100, 99, data).is_ok());
+    ASSERT_TRUE(w.close().is_ok());
+  }
+  const Bytes f = read_file(path);
+  const std::vector<int> expected = {
+      // magic
+      0x89, 'M', 'C', 'A', 'P', '0', '\r', '\n',
+      // Header: op 0x01, length 16, profile "" , library "rivermap"
+      0x01, 16, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 8, 0, 0, 0, 'r', 'i', 'v', 'e', 'r', 'm', 'a', 'p',
+      // Schema: op 0x03, length 17, id 1, name "S", encoding "e", data "d"
+      0x03, 17, 0, 0, 0, 0, 0, 0, 0, 1, 0, 1, 0, 0, 0, 'S', 1, 0, 0, 0, 'e', 1, 0, 0, 0, 'd',
+      // Channel: op 0x04, length 21, id 1, schema 1, topic "/t", encoding "raw", metadata {}
+      0x04, 21, 0, 0, 0, 0, 0, 0, 0, 1, 0, 1, 0, 2, 0, 0, 0, '/', 't', 3, 0, 0, 0, 'r', 'a', 'w', 0, 0, 0, 0,
+      // Message: op 0x05, length 24, channel 1, sequence 7, log_time 100, publish_time 99, data AA BB
+      0x05, 24, 0, 0, 0, 0, 0, 0, 0, 1, 0, 7, 0, 0, 0, 100, 0, 0, 0, 0, 0, 0, 0, 99, 0, 0, 0, 0, 0, 0, 0, 0xAA,
+      0xBB};
+  ASSERT_GT(f.size(), expected.size());
+  for (std::size_t i = 0; i < expected.size(); ++i)
+    ASSERT_EQ(static_cast<int>(f[i]), expected[i]) << "byte " << i;
+
+  // DataEnd follows, carrying the CRC of every preceding byte.
+  const std::size_t data_end = expected.size();
+  EXPECT_EQ(static_cast<int>(f[data_end]), 0x0F);
+  EXPECT_EQ(le(f, data_end + 1, 8), 4u);
+  EXPECT_EQ(le(f, data_end + 9, 4), crc32(std::span(f).subspan(0, data_end)));
+
+  // Closing magic and footer.
+  ASSERT_TRUE(std::equal(f.end() - 8, f.end(), f.begin()));
+  const std::size_t footer = f.size() - 8 - 29;
+  EXPECT_EQ(static_cast<int>(f[footer]), 0x02);
+  EXPECT_EQ(le(f, footer + 1, 8), 20u);
+  const std::size_t summary_start = le(f, footer + 9, 8);
+  const std::size_t summary_offset_start = le(f, footer + 17, 8);
+  EXPECT_EQ(summary_start, data_end + 13);  // right after DataEnd
+  EXPECT_EQ(static_cast<int>(f[summary_start]), 0x03);  // first group: Schema
+  EXPECT_EQ(static_cast<int>(f[summary_offset_start]), 0x0E);
+  EXPECT_EQ(le(f, footer + 25, 4), crc32(std::span(f).subspan(summary_start, footer + 25 - summary_start)));
+
+  // Summary offsets: Schema, Channel, Statistics groups, each pointing at its records.
+  std::vector<int> groups;
+  for (std::size_t p = summary_offset_start; p < footer; p += 9 + 17) {
+    ASSERT_EQ(static_cast<int>(f[p]), 0x0E);
+    ASSERT_EQ(le(f, p + 1, 8), 17u);
+    const int op = static_cast<int>(f[p + 9]);
+    const std::size_t start = le(f, p + 10, 8), length = le(f, p + 18, 8);
+    groups.push_back(op);
+    EXPECT_EQ(static_cast<int>(f[start]), op);
+    EXPECT_EQ(start + 9 + le(f, start + 1, 8), start + length);  // one record per group here
+  }
+  EXPECT_EQ(groups, (std::vector<int>{0x03, 0x04, 0x0B}));
+  // Summary Schema record duplicates the data-section one byte for byte.
+  EXPECT_TRUE(std::equal(f.begin() + 33, f.begin() + 33 + 26, f.begin() + static_cast<std::ptrdiff_t>(summary_start)));
+
+  Reader r;
+  ASSERT_TRUE(r.open(path).is_ok());
+  EXPECT_EQ(r.message_count(), 1u);
+  MessageView m;
+  ASSERT_TRUE(r.next(m));
+  EXPECT_EQ(m.sequence, 7u);
+  EXPECT_EQ(m.log_time_ns, 100u);
+  EXPECT_EQ(m.publish_time_ns, 99u);
+  ASSERT_EQ(m.data.size(), 2u);
+  EXPECT_EQ(m.data[1], std::byte{0xBB});
+  std::remove(path.c_str());
+}
+
+TEST(Layout, ChunkedFileChunkIndexesPointAtChunks) {
+  WriterOptions opts;
+  opts.compression = Compression::kLz4;
+  opts.chunk_size_bytes = 3000;
+  const std::string path = temp_path("chunkindex");
+  (void)write_sample(path, opts, 200);
+  const Bytes f = read_file(path);
+  const auto chunks = chunk_answers(f);
+  std::size_t total = 0;
+  for (const auto& c : chunks) total += c.messages;
+  EXPECT_EQ(total, 200u);
+  // Walk the summary's ChunkIndex records.
+  const std::size_t footer = f.size() - 8 - 29;
+  std::size_t p = le(f, footer + 9, 8);
+  std::size_t seen = 0;
+  while (p < le(f, footer + 17, 8)) {
+    if (static_cast<int>(f[p]) == 0x08) {
+      ASSERT_LT(seen, chunks.size());
+      EXPECT_EQ(le(f, p + 9 + 16, 8), chunks[seen].start);
+      EXPECT_EQ(le(f, p + 9 + 24, 8), chunks[seen].end - chunks[seen].start);
+      ++seen;
+    }
+    p += 9 + le(f, p + 1, 8);
+  }
+  EXPECT_EQ(seen, chunks.size());
+  std::remove(path.c_str());
+}
+
+class Damage : public ::testing::TestWithParam<Compression> {};
+
+TEST_P(Damage, TruncatedFileRecoversEveryCompleteChunk) {
+  WriterOptions opts;
+  opts.compression = GetParam();
+  opts.chunk_size_bytes = 2500;
+  const std::string path = temp_path("trunc");
+  const Written w = write_sample(path, opts, 400);
+  const Bytes f = read_file(path);
+  const auto chunks = chunk_answers(f);
+  ASSERT_GE(chunks.size(), 10u);
+  const std::size_t footer = f.size() - 8 - 29;
+  const std::size_t summary_start = le(f, footer + 9, 8);
+
+  struct Cut {
+    std::size_t at;
+    std::size_t expect_messages;
+    uint64_t expect_lost;
+  };
+  std::vector<Cut> cuts;
+  auto complete_before = [&](std::size_t at) {
+    std::size_t n = 0;
+    for (const auto& c : chunks)
+      if (c.end <= at) n += c.messages;
+    return n;
+  };
+  for (std::size_t k : {std::size_t{0}, std::size_t{3}, chunks.size() / 2, chunks.size() - 1}) {
+    const std::size_t mid = (chunks[k].start + chunks[k].end) / 2;
+    cuts.push_back({mid, complete_before(mid), 1});
+    cuts.push_back({chunks[k].start + 5, complete_before(chunks[k].start), 1});  // inside the record header
+    cuts.push_back({chunks[k].end, complete_before(chunks[k].end), 0});          // exactly after the chunk
+    cuts.push_back({chunks[k].end + 7, complete_before(chunks[k].end), 0});      // inside its message index
+  }
+  cuts.push_back({summary_start + 10, 400, 0});  // mid-summary
+  cuts.push_back({footer + 3, 400, 0});          // mid-footer
+  cuts.push_back({f.size() - 1, 400, 0});        // inside the closing magic
+  cuts.push_back({8, 0, 0});                     // just the magic
+  cuts.push_back({20, 0, 0});                    // inside the header
+
+  for (const Cut& c : cuts) {
+    SCOPED_TRACE("cut at " + std::to_string(c.at) + " of " + std::to_string(f.size()));
+    Reader r;
+    ASSERT_TRUE(r.open_memory(std::span(f).subspan(0, c.at)).is_ok());
+    EXPECT_TRUE(r.recovery().truncated);
+    EXPECT_FALSE(r.recovery().summary_present);
+    EXPECT_EQ(r.recovery().chunks_lost, c.expect_lost);
+    EXPECT_FALSE(r.recovery().detail.empty());
+    EXPECT_EQ(r.message_count(), c.expect_messages);
+    EXPECT_EQ(r.readable_message_count(), c.expect_messages);
+    const auto got = read_all(r);
+    ASSERT_EQ(got.size(), c.expect_messages);
+    // Exactly the messages written into the complete chunks: the first N in write order.
+    std::vector<Expected> want(w.messages.begin(), w.messages.begin() + static_cast<std::ptrdiff_t>(c.expect_messages));
+    expect_same(got, time_ordered(want));
+  }
+  // A cut chunk's bytes are the unreadable part.
+  {
+    const auto& k = chunks[3];
+    const std::size_t mid = (k.start + k.end) / 2;
+    Reader r;
+    ASSERT_TRUE(r.open_memory(std::span(f).subspan(0, mid)).is_ok());
+    EXPECT_EQ(r.recovery().bytes_unreadable, mid - k.start);
+  }
+  // Through the file path too.
+  const std::string cut_path = temp_path("trunc_file");
+  write_bytes(cut_path, std::span(f).subspan(0, chunks[5].end + 3));
+  Reader r;
+  ASSERT_TRUE(r.open(cut_path).is_ok());
+  EXPECT_TRUE(r.recovery().truncated);
+  EXPECT_EQ(read_all(r).size(), complete_before(chunks[5].end));
+
+  // Shorter than the magic: an error, not a crash.
+  for (std::size_t n : {0u, 1u, 5u, 7u}) {
+    Reader s;
+    const Status st = s.open_memory(std::span(f).subspan(0, n));
+    EXPECT_FALSE(st.is_ok());
+    EXPECT_TRUE(st.code() == ErrorCode::kTruncated || st.code() == ErrorCode::kCorrupt) << st.to_string();
+  }
+  write_bytes(cut_path, std::span(f).subspan(0, 0));
+  EXPECT_EQ(r.open(cut_path).code(), ErrorCode::kTruncated);
+  std::remove(cut_path.c_str());
+  std::remove(path.c_str());
+}
+
+TEST_P(Damage, FlippedByteInChunkLosesOnlyThatChunk) {
+  WriterOptions opts;
+  opts.compression = GetParam();
+  opts.chunk_size_bytes = 2500;
+  const std::string path = temp_path("flip");
+  const Written w = write_sample(path, opts, 400);
+  Bytes f = read_file(path);
+  const auto chunks = chunk_answers(f);
+  ASSERT_GE(chunks.size(), 6u);
+  const std::size_t k = 4;
+  f[chunks[k].records_offset + chunks[k].records_size / 2] ^= std::byte{0x5A};
+
+  Reader r;
+  ASSERT_TRUE(r.open_memory(f).is_ok());
+  EXPECT_EQ(r.recovery().chunks_lost, 1u);
+  EXPECT_FALSE(r.recovery().truncated);
+  EXPECT_TRUE(r.recovery().summary_present);  // the summary does not cover chunk bytes
+  EXPECT_TRUE(r.recovery().data_crc_mismatch);
+  EXPECT_NE(r.recovery().detail.find("offset " + std::to_string(chunks[k].start)), std::string::npos)
+      << r.recovery().detail;
+  EXPECT_EQ(r.message_count(), 400u);  // Statistics from the intact summary
+  EXPECT_EQ(r.readable_message_count(), 400u - chunks[k].messages);
+  // Every message except those of chunk k.
+  std::size_t first = 0;
+  for (std::size_t i = 0; i < k; ++i) first += chunks[i].messages;
+  std::vector<Expected> want;
+  for (std::size_t i = 0; i < w.messages.size(); ++i)
+    if (i < first || i >= first + chunks[k].messages) want.push_back(w.messages[i]);
+  expect_same(read_all(r), time_ordered(want));
+  std::remove(path.c_str());
+}
+
+TEST_P(Damage, CorruptSummaryFallsBackToScan) {
+  WriterOptions opts;
+  opts.compression = GetParam();
+  opts.chunk_size_bytes = 2500;
+  const std::string path = temp_path("badsummary");
+  const Written w = write_sample(path, opts, 300);
+  Bytes f = read_file(path);
+  const std::size_t footer = f.size() - 8 - 29;
+  f[le(f, footer + 9, 8) + 20] ^= std::byte{0x01};
+  Reader r;
+  ASSERT_TRUE(r.open_memory(f).is_ok());
+  EXPECT_FALSE(r.recovery().summary_present);
+  EXPECT_FALSE(r.recovery().truncated);
+  EXPECT_EQ(r.recovery().chunks_lost, 0u);
+  EXPECT_NE(r.recovery().detail.find("summary CRC mismatch"), std::string::npos) << r.recovery().detail;
+  EXPECT_EQ(r.message_count(), 300u);
+  EXPECT_EQ(r.channels().size(), 3u);
+  expect_same(read_all(r), time_ordered(w.messages));
+  std::remove(path.c_str());
+}
+
+TEST_P(Damage, RandomMutationsNeverCrash) {
+  WriterOptions opts;
+  opts.compression = GetParam();
+  opts.chunk_size_bytes = 1500;
+  const std::string path = temp_path("mutate");
+  (void)write_sample(path, opts, 120);
+  const Bytes original = read_file(path);
+  std::mt19937 rng(1234);
+  for (int iter = 0; iter < 300; ++iter) {
+    Bytes f = original;
+    const int flips = 1 + static_cast<int>(rng() % 8);
+    for (int i = 0; i < flips; ++i) f[rng() % f.size()] = std::byte(static_cast<uint8_t>(rng()));
+    if (iter % 3 == 0) f.resize(rng() % f.size());
+    Reader r;
+    if (!r.open_memory(f).is_ok()) continue;
+    MessageView m;
+    uint64_t n = 0;
+    while (r.next(m)) ++n;
+    EXPECT_EQ(n, r.readable_message_count());
+  }
+  std::remove(path.c_str());
+}
+
+INSTANTIATE_TEST_SUITE_P(Compressions, Damage,
+                         ::testing::Values(Compression::kNone, Compression::kZstd, Compression::kLz4),
+                         [](const auto& info) { return std::string(info.param == Compression::kNone ? "none" :
+                                                                   info.param == Compression::kZstd ? "zstd" : "lz4"); });
+
+TEST(Reader, MissingFileIsNotFoundWithPath) {
+  Reader r;
+  const std::string path = "/nonexistent-rivermap-dir/missing.mcap";
+  const Status s = r.open(path);
+  EXPECT_EQ(s.code(), ErrorCode::kNotFound);
+  EXPECT_NE(s.message().find(path), std::string::npos) << s.message();
+}
+
+TEST(Reader, BadMagicIsCorrupt) {
+  Bytes b(64, std::byte{0});
+  Reader r;
+  EXPECT_EQ(r.open_memory(b).code(), ErrorCode::kCorrupt);
+}
+
+// ---- cross-check with the reference Python implementation -------------------
+
+bool python_has(const std::string& modules) {
+  const std::string cmd = "python3 -c 'import " + modules + "' >/dev/null 2>&1";
+  return std::system(cmd.c_str()) == 0;
+}
+
+std::string run(const std::string& cmd) {
+  std::string out;
+  FILE* p = ::popen(cmd.c_str(), "r");
+  if (p == nullptr) return out;
+  char buf[4096];
+  std::size_t n = 0;
+  while ((n = std::fread(buf, 1, sizeof(buf), p)) > 0) out.append(buf, n);
+  const int rc = ::pclose(p);
+  if (rc != 0) out += "\nEXIT " + std::to_string(rc);
+  return out;
+}
+
+TEST(Python, ReferenceReaderAgrees) {
+  if (!python_has("mcap")) GTEST_SKIP() << "python3 module 'mcap' not installed (pip install mcap)";
+  const std::string script = temp_path("check") + ".py";
+  {
+    std::ofstream s(script);
+    s << "import sys\n"
+         "from mcap.reader import make_reader\n"
+         "from mcap.stream_reader import StreamReader\n"
+         "from mcap.records import Message\n"
+         "counts = {}\n"
+         "with open(sys.argv[1], 'rb') as f:\n"
+         "    reader = make_reader(f, validate_crcs=True)\n"
+         "    last = -1\n"
+         "    for schema, channel, message in reader.iter_messages(log_time_order=True):\n"
+         "        counts[channel.topic] = counts.get(channel.topic, 0) + 1\n"
+         "        assert message.log_time >= last\n"
+         "        last = message.log_time\n"
+         "    summary = reader.get_summary()\n"
+         "    print('stats', summary.statistics.message_count, len(summary.chunk_indexes))\n"
+         "stream = StreamReader(sys.argv[1], validate_crcs=True)\n"
+         "print('stream', sum(1 for r in stream.records if isinstance(r, Message)))\n"
+         "for t in sorted(counts):\n"
+         "    print('topic', t, counts[t])\n";
+  }
+  struct Case {
+    Compression c;
+    bool chunks;
+    const char* module;
+  };
+  int checked = 0;
+  for (const Case& k : {Case{Compression::kNone, true, "mcap"}, Case{Compression::kZstd, true, "zstandard"},
+                        Case{Compression::kLz4, true, "lz4.frame"}, Case{Compression::kNone, false, "mcap"}}) {
+    if (!python_has(k.module)) {
+      std::printf("python module %s missing: %s skipped\n", k.module, std::string(compression_name(k.c)).c_str());
+      continue;
+    }
+    WriterOptions opts;
+    opts.compression = k.c;
+    opts.use_chunks = k.chunks;
+    opts.chunk_size_bytes = 4096;
+    const std::string path = temp_path("py");
+    (void)write_sample(path, opts, 300);
+    const std::string out = run("python3 " + script + " " + path + " 2>&1");
+    std::istringstream in(out);
+    std::map<std::string, int> topics;
+    std::string word;
+    long stats = -1, stream = -1;
+    while (in >> word) {
+      if (word == "stats") {
+        long chunks = 0;
+        in >> stats >> chunks;
+      } else if (word == "stream") {
+        in >> stream;
+      } else if (word == "topic") {
+        std::string t;
+        int n = 0;
+        in >> t >> n;
+        topics[t] = n;
+      }
+    }
+    EXPECT_EQ(stats, 300) << out;
+    EXPECT_EQ(stream, 300) << out;
+    EXPECT_EQ(topics.size(), 3u) << out;
+    for (const char* t : kTopics) EXPECT_EQ(topics[t], 100) << t << "\n" << out;
+    ++checked;
+    std::remove(path.c_str());
+  }
+  std::remove(script.c_str());
+  EXPECT_GT(checked, 0);
+}
+
+}  // namespace
+}  // namespace rivermap::mcap
+
+int main(int argc, char** argv) {
+  ::testing::InitGoogleTest(&argc, argv);
+  return RUN_ALL_TESTS();
+}

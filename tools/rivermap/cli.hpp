@@ -1,0 +1,37 @@
+// Shared pieces of the rivermap command line: exit codes, argument parsing.
+#pragma once
+
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "platform/core/status.hpp"
+
+namespace rivermap::cli {
+
+// Exit codes, stable for scripts.
+enum ExitCode : int {
+  kExitOk = 0,
+  kExitFailure = 1,     // the job ran and failed (module fault, write error)
+  kExitUsage = 2,       // bad command line: unknown option, unknown topic
+  kExitInput = 3,       // input file missing, unreadable, truncated beyond use or corrupt
+  kExitConfig = 4,      // config rejected
+};
+
+int exit_code_for(const Status& st);
+// Prints "rivermap <cmd>: <message>" to stderr and returns the exit code.
+int fail(std::string_view command, const Status& st);
+
+int cmd_run(const std::vector<std::string>& args);
+int cmd_info(const std::vector<std::string>& args);
+int cmd_record(const std::vector<std::string>& args);
+
+// The bundled default mission: generated deterministically on first use and
+// cached (RIVERMAP_CACHE_DIR, else $XDG_CACHE_HOME/rivermap, else ~/.cache/rivermap).
+Result<std::string> default_mission_path(bool show_progress);
+// Writes the demo mission to path (exposed for tests).
+Status write_demo_mission(const std::string& path, std::uint64_t seed);
+
+bool stderr_is_terminal();
+
+}  // namespace rivermap::cli

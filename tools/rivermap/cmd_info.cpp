@@ -1,0 +1,84 @@
+// rivermap info: what a recording holds.
+#include <cstdio>
+#include <string>
+#include <vector>
+
+#include "platform/mcap/mcap.hpp"
+#include "tools/rivermap/cli.hpp"
+
+namespace rivermap::cli {
+
+namespace {
+constexpr const char* kInfoHelp = R"(usage: rivermap info FILE.mcap
+
+Prints each channel's topic, type, message count, mean rate and time span,
+and what was lost if the file is damaged. Exit 3 if FILE is missing or not
+an MCAP file.
+)";
+}  // namespace
+
+int cmd_info(const std::vector<std::string>& args) {
+  std::string path;
+  for (const std::string& a : args) {
+    if (a == "--help" || a == "-h") {
+      std::fputs(kInfoHelp, stdout);
+      return kExitOk;
+    }
+    if (!a.empty() && a[0] == '-') {
+      std::fprintf(stderr, "rivermap info: unknown option '%s'\n%s", a.c_str(), kInfoHelp);
+      return kExitUsage;
+    }
+    if (!path.empty()) {
+      std::fprintf(stderr, "rivermap info: one file only\n");
+      return kExitUsage;
+    }
+    path = a;
+  }
+  if (path.empty()) {
+    std::fputs(kInfoHelp, stderr);
+    return kExitUsage;
+  }
+  mcap::Reader reader;
+  if (Status st = reader.open(path); !st) return fail("info", Status(st.code(), path + ": " + st.message()));
+
+  // Per-channel first/last time and count, from a pass over the messages.
+  struct Span {
+    std::uint64_t count = 0, first = 0, last = 0;
+  };
+  std::vector<Span> spans;
+  mcap::MessageView m;
+  while (reader.next(m)) {
+    if (m.channel_id >= spans.size()) spans.resize(m.channel_id + 1u);
+    Span& s = spans[m.channel_id];
+    if (s.count == 0) s.first = m.log_time_ns;
+    s.last = m.log_time_ns;
+    ++s.count;
+  }
+  if (!reader.last_status()) return fail("info", Status(reader.last_status().code(), path + ": " + reader.last_status().message()));
+
+  const double span_s = static_cast<double>(reader.end_time_ns() - reader.start_time_ns()) / 1e9;
+  std::printf("file:      %s\n", path.c_str());
+  std::printf("library:   %s\n", reader.library().c_str());
+  std::printf("messages:  %llu readable\n", static_cast<unsigned long long>(reader.readable_message_count()));
+  std::printf("time span: %.3f s (%llu .. %llu ns)\n", span_s, static_cast<unsigned long long>(reader.start_time_ns()),
+              static_cast<unsigned long long>(reader.end_time_ns()));
+  const mcap::RecoveryReport& rec = reader.recovery();
+  if (rec.truncated || rec.chunks_lost > 0 || rec.data_crc_mismatch) {
+    std::printf("damage:    %s\n", rec.detail.c_str());
+  }
+  std::printf("%-40s %-36s %10s %10s %10s\n", "topic", "type", "messages", "rate_hz", "span_s");
+  for (const mcap::ChannelInfo& ch : reader.channels()) {
+    std::string type;
+    for (const mcap::SchemaInfo& s : reader.schemas()) {
+      if (s.id == ch.schema_id) type = s.name;
+    }
+    const Span s = ch.id < spans.size() ? spans[ch.id] : Span{};
+    const double ch_span = static_cast<double>(s.last - s.first) / 1e9;
+    const double rate = s.count > 1 && ch_span > 0 ? static_cast<double>(s.count - 1) / ch_span : 0.0;
+    std::printf("%-40s %-36s %10llu %10.2f %10.3f\n", ch.topic.c_str(), type.c_str(),
+                static_cast<unsigned long long>(s.count), rate, ch_span);
+  }
+  return kExitOk;
+}
+
+}  // namespace rivermap::cli

@@ -1,0 +1,40 @@
+// rivermap: the command line of the river-mapping perception stack.
+#include <cstdio>
+#include <cstring>
+#include <string>
+#include <vector>
+
+#include "tools/rivermap/cli.hpp"
+
+namespace {
+
+constexpr const char* kUsage = R"(usage: rivermap <command> [options]
+
+commands:
+  run [FILE.mcap] [--out DIR] [--config FILE] [--realtime] [--speed N] [--no-dds]
+        replay a recording (default: the bundled mission) through the module graph
+  info FILE.mcap
+        topics, types, message counts, rates and time span of a recording
+  record --topic T [--topic T ...] --out FILE.mcap [--duration S] [--config FILE]
+        record live DDS topics
+
+`rivermap <command> --help` describes each command.
+exit codes: 0 ok, 1 job failed, 2 usage, 3 bad input file, 4 bad config
+)";
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc < 2 || std::strcmp(argv[1], "--help") == 0 || std::strcmp(argv[1], "-h") == 0 ||
+      std::strcmp(argv[1], "help") == 0) {
+    std::fputs(kUsage, argc < 2 ? stderr : stdout);
+    return argc < 2 ? rivermap::cli::kExitUsage : rivermap::cli::kExitOk;
+  }
+  const std::string command = argv[1];
+  const std::vector<std::string> args(argv + 2, argv + argc);
+  if (command == "run") return rivermap::cli::cmd_run(args);
+  if (command == "info") return rivermap::cli::cmd_info(args);
+  if (command == "record") return rivermap::cli::cmd_record(args);
+  std::fprintf(stderr, "rivermap: unknown command '%s'\n%s", command.c_str(), kUsage);
+  return rivermap::cli::kExitUsage;
+}
