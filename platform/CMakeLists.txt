@@ -23,4 +23,9 @@ rivermap_library(rivermap_runtime
   SOURCES runtime/replay_scheduler.cpp runtime/health_state.cpp
   DEPS rivermap_msgs rivermap_config rivermap_clock)
 rivermap_library(rivermap_record SOURCES record/recording.cpp DEPS rivermap_mcap rivermap_runtime)
-rivermap_library(rivermap_dds SOURCES dds/dds.cpp DEPS rivermap_msgs rivermap_config fastrtps)
+add_subdirectory(dds)
+
+if(RIVERMAP_BUILD_TESTS)
+  rivermap_test(runtime_test SOURCES runtime/test/replay_scheduler_test.cpp DEPS rivermap_runtime)
+  rivermap_test(record_test SOURCES record/test/recording_test.cpp DEPS rivermap_record)
+endif()

@@ -321,6 +321,11 @@ int cmd_run(const std::vector<std::string>& args) {
   if (!run_status) return fail("run", Status(run_status.code(), input_path + ": " + run_status.message()));
   if (!recorder.status()) return fail("run", recorder.status());
   if (!close_status) return fail("run", close_status);
+  if (rec.truncated || rec.chunks_lost > 0) {
+    // The readable part was replayed, but the run is not a full mission.
+    return fail("run", Status(rec.truncated ? ErrorCode::kTruncated : ErrorCode::kCorrupt,
+                              input_path + ": replayed only the readable part: " + rec.detail));
+  }
   return kExitOk;
 }
 
