@@ -265,7 +265,9 @@ struct ReplayScheduler::Impl {
 ReplayScheduler::ReplayScheduler(const config::Config& config, ReplayOptions options)
     : impl_(std::make_unique<Impl>(config, options)) {}
 
-ReplayScheduler::~ReplayScheduler() { stop(); }
+// Modules may already be gone here (they are the caller's): stop() is the
+// caller's to call, while they still exist.
+ReplayScheduler::~ReplayScheduler() = default;
 
 void ReplayScheduler::add_module(Module& module) {
   auto slot = std::make_unique<Impl::ModuleSlot>();

@@ -96,6 +96,8 @@ class ReplayScheduler {
   // Runs every event up to and including until_ns; the clock ends there.
   void run_until(TimeNs until_ns);
 
+  // Calls every module's stop() once. Call it while the modules still exist;
+  // the destructor does not touch them.
   void stop();
   const Clock& clock() const;
   const ReplayStats& stats() const;
