@@ -21,6 +21,8 @@ namespace frtps = eprosima::fastrtps::rtps;
 
 namespace {
 
+constexpr std::uint32_t kInitialPeersRange = 32;
+
 struct Qos {
   fdds::ReliabilityQosPolicyKind reliability;
   fdds::DurabilityQosPolicyKind durability;
@@ -133,6 +135,10 @@ Result<std::unique_ptr<Participant>> Participant::create(const DdsOptions& optio
   pqos.transport().user_transports.clear();
   auto udp = std::make_shared<eprosima::fastdds::rtps::UDPv4TransportDescriptor>();
   udp->interfaceWhiteList = options.interfaces;
+  // Discovery probes participant ids 0..range-1 at each initial peer, and a
+  // process never reuses a deleted participant's id: leave room for tools,
+  // tests and several processes on one host.
+  udp->maxInitialPeersRange = kInitialPeersRange;
   pqos.transport().user_transports.push_back(udp);
   if (options.shared_memory) {
     auto shm = std::make_shared<eprosima::fastdds::rtps::SharedMemTransportDescriptor>();
@@ -142,6 +148,27 @@ Result<std::unique_ptr<Participant>> Participant::create(const DdsOptions& optio
   }
   auto& builtin = pqos.wire_protocol().builtin;
   builtin.metatrafficMulticastLocatorList.clear();
+  // Discovery listens on explicit unicast locators, one per whitelisted
+  // interface (port 0: Fast DDS fills in the well-known metatraffic unicast
+  // port of the domain and participant id). Clearing the multicast list alone
+  // is not enough: when BOTH metatraffic lists are empty, Fast DDS 2.9 falls
+  // back to its default metatraffic locators, which include the multicast
+  // locator 239.255.0.1:7400+250*domain. It then binds UDP sockets to
+  // 239.255.0.1 (besides 127.0.0.1) on that port and joins the group on the
+  // whitelisted interface (seen in platform/dds/test/dds_test.cpp, which
+  // checks /proc/self/net/udp and /proc/self/net/igmp). A non-empty
+  // metatrafficUnicastLocatorList suppresses those defaults (Fast DDS docs,
+  // "Disabling all multicast traffic"). Discovery then goes over UDP unicast
+  // to the initial peers only; user data still uses shared memory and the
+  // whitelisted UDP interfaces.
+  builtin.metatrafficUnicastLocatorList.clear();
+  for (const std::string& address : options.interfaces) {
+    frtps::Locator_t loc;
+    loc.kind = LOCATOR_KIND_UDPv4;
+    frtps::IPLocator::setIPv4(loc, address);
+    loc.port = 0;
+    builtin.metatrafficUnicastLocatorList.push_back(loc);
+  }
   builtin.initialPeersList.clear();
   for (const std::string& peer : options.initial_peers) {
     frtps::Locator_t loc;
@@ -150,6 +177,10 @@ Result<std::unique_ptr<Participant>> Participant::create(const DdsOptions& optio
     builtin.initialPeersList.push_back(loc);
   }
   pqos.wire_protocol().default_multicast_locator_list.clear();
+  // User-data unicast locators are left to Fast DDS, which derives them from
+  // the transports (UDP on the whitelisted interfaces, shared memory); one
+  // given by an XML profile could name another address, so it is dropped.
+  pqos.wire_protocol().default_unicast_locator_list.clear();
 
   std::unique_ptr<Participant> p(new Participant(options));
   p->impl_->participant = factory->create_participant(options.domain_id, pqos);
