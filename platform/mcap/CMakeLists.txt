@@ -12,8 +12,8 @@ if(RIVERMAP_BUILD_FUZZERS)
   target_compile_options(mcap_reader_fuzz PRIVATE ${RIVERMAP_WARNINGS} -fsanitize=fuzzer,address,undefined)
   target_link_options(mcap_reader_fuzz PRIVATE -fsanitize=fuzzer,address,undefined)
   target_link_libraries(mcap_reader_fuzz PRIVATE rivermap_mcap)
-  # Instrument the library itself so libFuzzer gets coverage from the reader.
-  target_compile_options(rivermap_mcap PRIVATE -fsanitize=fuzzer-no-link,address,undefined)
+  # The fuzz preset instruments every library (-fsanitize=fuzzer-no-link),
+  # so libFuzzer gets coverage from the reader itself.
 endif()
 
 rivermap_benchmark(bench_mcap SOURCES test/bench_mcap.cpp DEPS rivermap_mcap)
