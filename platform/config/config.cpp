@@ -1,5 +1,6 @@
 #include "platform/config/config.hpp"
 
+#include <yaml-cpp/eventhandler.h>
 #include <yaml-cpp/yaml.h>
 
 #include <algorithm>
@@ -13,6 +14,7 @@
 #include <map>
 #include <mutex>
 #include <set>
+#include <sstream>
 #include <system_error>
 #include <utility>
 
@@ -182,6 +184,95 @@ bool valid_name(std::string_view key) {
            c == '_' || c == '-';
   });
 }
+
+// ---------------------------------------------------------------- raw text
+
+std::string hex_byte(unsigned char c) {
+  static constexpr char kDigits[] = "0123456789abcdef";
+  return std::string("0x") + kDigits[c >> 4] + kDigits[c & 0xf];
+}
+
+// A config is UTF-8 made of YAML's printable characters (tab, LF, CR and the
+// printable code points). Checked before yaml-cpp sees the text: some control
+// bytes send yaml-cpp 0.7 into unbounded allocation (",m:\n\x1a " does).
+// Returns "" or the message.
+std::string check_text(std::string_view t, const std::string& origin) {
+  std::size_t line = 1, col = 1, i = 0;
+  auto fail = [&](const std::string& what) {
+    return origin + ":" + std::to_string(line) + ":" + std::to_string(col) + ": invalid YAML: " + what +
+           " (a config file is UTF-8 text)";
+  };
+  while (i < t.size()) {
+    const auto c = static_cast<unsigned char>(t[i]);
+    if (c < 0x80) {
+      if (c == '\n') {
+        ++line;
+        col = 1;
+      } else if ((c < 0x20 && c != '\t' && c != '\r') || c == 0x7f) {
+        return fail("control character " + hex_byte(c) + " is not allowed");
+      } else {
+        ++col;
+      }
+      ++i;
+      continue;
+    }
+    std::size_t len = 0;
+    char32_t cp = 0;
+    unsigned char lo = 0x80, hi = 0xbf;  // allowed range of the second byte
+    if (c >= 0xc2 && c <= 0xdf) {
+      len = 2;
+      cp = c & 0x1f;
+    } else if (c >= 0xe0 && c <= 0xef) {
+      len = 3;
+      cp = c & 0x0f;
+      if (c == 0xe0) lo = 0xa0;  // overlong
+      if (c == 0xed) hi = 0x9f;  // surrogates
+    } else if (c >= 0xf0 && c <= 0xf4) {
+      len = 4;
+      cp = c & 0x07;
+      if (c == 0xf0) lo = 0x90;  // overlong
+      if (c == 0xf4) hi = 0x8f;  // above U+10FFFF
+    } else {
+      return fail("invalid UTF-8 byte " + hex_byte(c));
+    }
+    if (i + len > t.size()) return fail("truncated UTF-8 sequence");
+    for (std::size_t k = 1; k < len; ++k) {
+      const auto b = static_cast<unsigned char>(t[i + k]);
+      const unsigned char min = k == 1 ? lo : 0x80, max = k == 1 ? hi : 0xbf;
+      if (b < min || b > max) return fail("invalid UTF-8 byte " + hex_byte(b));
+      cp = (cp << 6) | (b & 0x3f);
+    }
+    if (cp >= 0x80 && cp <= 0x9f && cp != 0x85)
+      return fail("control character U+00" + hex_byte(static_cast<unsigned char>(cp)).substr(2) +
+                  " is not allowed");
+    if (cp == 0xfffe || cp == 0xffff) return fail("non-character in text");
+    if (cp == 0xfeff && i != 0) return fail("byte order mark inside the text");
+    i += len;
+    ++col;
+  }
+  return {};
+}
+
+// ---------------------------------------------------------------- documents
+
+// Records where each document starts; ignores the content. Used to count the
+// documents of a stream without building nodes.
+class DocumentCounter final : public YAML::EventHandler {
+ public:
+  void OnDocumentStart(const YAML::Mark& mark) override { starts.push_back(mark); }
+  void OnDocumentEnd() override {}
+  void OnNull(const YAML::Mark&, YAML::anchor_t) override {}
+  void OnAlias(const YAML::Mark&, YAML::anchor_t) override {}
+  void OnScalar(const YAML::Mark&, const std::string&, YAML::anchor_t, const std::string&) override {}
+  void OnSequenceStart(const YAML::Mark&, const std::string&, YAML::anchor_t,
+                       YAML::EmitterStyle::value) override {}
+  void OnSequenceEnd() override {}
+  void OnMapStart(const YAML::Mark&, const std::string&, YAML::anchor_t,
+                  YAML::EmitterStyle::value) override {}
+  void OnMapEnd() override {}
+
+  std::vector<YAML::Mark> starts;
+};
 
 // ---------------------------------------------------------------- scalars
 
@@ -703,19 +794,41 @@ Result<Config> Config::load_string(std::string_view yaml, std::string_view origi
     if (yaml.size() > kMaxConfigBytes)
       return Status(ErrorCode::kConfig, origin + ": larger than the " +
                                             std::to_string(kMaxConfigBytes) + "-byte limit for a config");
+    if (std::string bad = check_text(yaml, origin); !bad.empty())
+      return Status(ErrorCode::kConfig, std::move(bad));
     auto impl = std::make_shared<Impl>();
     impl->origin = origin;
-    std::vector<YAML::Node> docs;
+    // yaml-cpp 0.7's LoadAll never returns on some malformed input (a lone
+    // ",": the parser reports an empty document without consuming the token,
+    // forever; jbeder/yaml-cpp#1040). So count documents with the event
+    // parser, at most three, and treat a document that starts where the
+    // previous one started as the syntax error it is.
+    YAML::Node root;
     try {
-      docs = YAML::LoadAll(std::string(yaml));
+      std::istringstream stream{std::string(yaml)};
+      YAML::Parser parser(stream);
+      DocumentCounter counter;
+      while (counter.starts.size() < 3 && parser.HandleNextDocument(counter)) {
+      }
+      for (std::size_t k = 1; k < counter.starts.size(); ++k) {
+        const YAML::Mark& stuck = counter.starts[k];
+        if (stuck.pos > counter.starts[k - 1].pos) continue;
+        const auto at = static_cast<std::size_t>(stuck.pos);
+        const std::string what =
+            at < yaml.size() ? "'" + printable(yaml.substr(at, 1)) + "'" : "end of input";
+        return Status(ErrorCode::kConfig, where(origin, stuck) + "invalid YAML: unexpected " + what);
+      }
+      if (counter.starts.size() > 1) {
+        const YAML::Mark& second = counter.starts[1];
+        return Status(ErrorCode::kConfig, where(origin, second) +
+                                              "a second YAML document; a config file holds exactly one");
+      }
+      if (counter.starts.empty()) return Config(std::move(impl));
+      root = YAML::Load(std::string(yaml));
     } catch (const YAML::Exception& e) {
       return Status(ErrorCode::kConfig, where(origin, e.mark) + "invalid YAML: " + e.msg);
     }
-    if (docs.size() > 1)
-      return Status(ErrorCode::kConfig, where(origin, docs[1].Mark()) +
-                                            "a second YAML document; a config file holds exactly one");
-    if (docs.empty() || docs[0].IsNull()) return Config(std::move(impl));
-    const YAML::Node& root = docs[0];
+    if (root.IsNull()) return Config(std::move(impl));
     if (!root.IsMap())
       return Status(ErrorCode::kConfig, where(origin, root.Mark()) +
                                             "the top level must be a mapping of section names, got " +

@@ -16,8 +16,10 @@
 // section all mean "take every default". A file with more than one YAML
 // document, a top level that is not a mapping, a section that is not a
 // mapping, a non-scalar key or a key given twice (top level or inside a
-// section) is rejected by load_file()/load_string(). Inputs larger than
-// kMaxConfigBytes are rejected.
+// section) is rejected by load_file()/load_string(). The text must be UTF-8
+// made of YAML's printable characters (tab, LF, CR allowed; other control
+// characters, malformed UTF-8 and a byte order mark after the start are
+// rejected with their line:column) and at most kMaxConfigBytes long.
 //
 // Declaring parameters. Every parameter a module takes is declared as a
 // ParamSpec with a key, a type, a unit, a default (YAML text) and an allowed
@@ -100,6 +102,7 @@
 #include <span>
 #include <string>
 #include <string_view>
+#include <utility>
 #include <vector>
 
 #include "platform/core/status.hpp"

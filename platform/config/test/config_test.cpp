@@ -359,8 +359,37 @@ TEST(ConfigLoad, MalformedYamlGivesFileLineColumn) {
             "config error: mission.yaml:3:2: invalid YAML: end of map not found");
   EXPECT_EQ(load_error("a: [1, 2]]\n"),
             "config error: mission.yaml:1:10: invalid YAML: illegal flow end");
+  // yaml-cpp 0.7's LoadAll loops forever on these (jbeder/yaml-cpp#1040).
+  EXPECT_EQ(load_error(","), "config error: mission.yaml:1:1: invalid YAML: unexpected ','");
+  EXPECT_EQ(load_error("m:m:\n%\n , <"),
+            "config error: mission.yaml:3:2: invalid YAML: unexpected ','");
   EXPECT_EQ(load_error("a: &x {}\nb: *y\n"),
             "config error: mission.yaml:2:4: invalid YAML: the referenced anchor is not defined");
+}
+
+TEST(ConfigLoad, ControlCharactersAndBadUtf8AreRejected) {
+  EXPECT_EQ(load_error("laser_registration:\n  min_range_m: 1\x01\n"),
+            "config error: mission.yaml:2:17: invalid YAML: control character 0x01 is not allowed "
+            "(a config file is UTF-8 text)");
+  // This one sends yaml-cpp 0.7 into unbounded allocation if it gets through.
+  EXPECT_EQ(load_error(",m:\n\x1a "),
+            "config error: mission.yaml:2:1: invalid YAML: control character 0x1a is not allowed "
+            "(a config file is UTF-8 text)");
+  EXPECT_EQ(load_error("a:\n  b: caf\xc3\xa9 \xff\n"),
+            "config error: mission.yaml:2:11: invalid YAML: invalid UTF-8 byte 0xff (a config file "
+            "is UTF-8 text)");
+  EXPECT_EQ(load_error("a: \xc0\xaf\n"),
+            "config error: mission.yaml:1:4: invalid YAML: invalid UTF-8 byte 0xc0 (a config file "
+            "is UTF-8 text)");
+  EXPECT_EQ(load_error("a: \xe2\x82\n"),
+            "config error: mission.yaml:1:4: invalid YAML: invalid UTF-8 byte 0x0a (a config file "
+            "is UTF-8 text)");
+  // UTF-8 text, a leading byte order mark, tabs in comments and CRLF line ends are fine.
+  auto cfg = Config::load_string("\xef\xbb\xbflaser_registration:  # \t\r\n  frame_id: \xce\xbb\xe2\x82\xac\r\n");
+  ASSERT_TRUE(cfg) << cfg.status().to_string();
+  auto sec = cfg->section(kName, kLaser);
+  ASSERT_TRUE(sec) << sec.status().to_string();
+  EXPECT_EQ(sec->get_string("frame_id"), "\xce\xbb\xe2\x82\xac");
 }
 
 TEST(ConfigLoad, StructureErrors) {
@@ -376,7 +405,7 @@ TEST(ConfigLoad, StructureErrors) {
   EXPECT_EQ(load_error("a: {}\nb: {}\na: {}\n"),
             "config error: mission.yaml:3:1: section name 'a' is given twice (first on line 1)");
   EXPECT_EQ(load_error("a: {}\n---\nb: {}\n"),
-            "config error: mission.yaml:3:1: a second YAML document; a config file holds exactly "
+            "config error: mission.yaml:2:1: a second YAML document; a config file holds exactly "
             "one");
   EXPECT_EQ(load_error(std::string(kMaxConfigBytes + 1, '#')),
             "config error: mission.yaml: larger than the 4194304-byte limit for a config");
