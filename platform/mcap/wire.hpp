@@ -54,7 +54,7 @@ class Out {
     u32(static_cast<uint32_t>(s.size()));
     raw(s.data(), s.size());
   }
-  // Starts a record: opcode and a length placeholder; returns the handle for end_record.
+  // Starts a record: the opcode and a zero length that end_record() patches; returns its position.
   std::size_t begin_record(uint8_t op) {
     u8(op);
     const std::size_t at = buf_.size();

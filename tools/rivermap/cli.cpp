@@ -1,8 +1,11 @@
 #include "tools/rivermap/cli.hpp"
 
+#include <sys/stat.h>
 #include <unistd.h>
 
+#include <cerrno>
 #include <cstdio>
+#include <cstring>
 
 namespace rivermap::cli {
 
@@ -27,5 +30,17 @@ int fail(std::string_view command, const Status& st) {
 }
 
 bool stderr_is_terminal() { return isatty(STDERR_FILENO) == 1; }
+
+Status make_dirs(const std::string& dir) {
+  for (std::size_t pos = 1; pos <= dir.size(); ++pos) {
+    if (pos == dir.size() || dir[pos] == '/') {
+      const std::string part = dir.substr(0, pos);
+      if (mkdir(part.c_str(), 0755) != 0 && errno != EEXIST) {
+        return Status(ErrorCode::kIo, "cannot create directory " + part + ": " + std::strerror(errno));
+      }
+    }
+  }
+  return Status::ok();
+}
 
 }  // namespace rivermap::cli

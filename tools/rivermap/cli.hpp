@@ -33,5 +33,7 @@ Result<std::string> default_mission_path(bool show_progress);
 Status write_demo_mission(const std::string& path, std::uint64_t seed);
 
 bool stderr_is_terminal();
+// mkdir -p.
+Status make_dirs(const std::string& dir);
 
 }  // namespace rivermap::cli

@@ -1,6 +1,4 @@
 // rivermap run: replay a recording through the module graph.
-#include <sys/stat.h>
-
 #include <array>
 #include <cerrno>
 #include <cmath>
@@ -95,18 +93,6 @@ class PacedInput final : public runtime::InputSource {
   TimeNs first_log_ns_ = 0;
   TimeNs wall_start_ns_ = 0;
 };
-
-Status make_dirs(const std::string& dir) {
-  for (std::size_t pos = 1; pos <= dir.size(); ++pos) {
-    if (pos == dir.size() || dir[pos] == '/') {
-      const std::string part = dir.substr(0, pos);
-      if (mkdir(part.c_str(), 0755) != 0 && errno != EEXIST) {
-        return Status(ErrorCode::kIo, "cannot create directory " + part + ": " + std::strerror(errno));
-      }
-    }
-  }
-  return Status::ok();
-}
 
 std::string json_escape(std::string_view s) {
   std::string out;

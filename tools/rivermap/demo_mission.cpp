@@ -208,15 +208,7 @@ Result<std::string> default_mission_path(bool show_progress) {
   } else {
     dir = ".rivermap-cache";
   }
-  // Create each level of the directory.
-  for (std::size_t pos = 1; pos <= dir.size(); ++pos) {
-    if (pos == dir.size() || dir[pos] == '/') {
-      const std::string part = dir.substr(0, pos);
-      if (mkdir(part.c_str(), 0755) != 0 && errno != EEXIST) {
-        return Status(ErrorCode::kIo, "cannot create cache directory " + part);
-      }
-    }
-  }
+  if (Status st = make_dirs(dir); !st) return st;
   // The version in the name changes whenever the generator's output does.
   const std::string path = dir + "/default-mission-demo-v2-seed" + std::to_string(kDefaultSeed) + ".mcap";
   struct stat sb{};

@@ -16,16 +16,14 @@ std::string temp_path(const std::string& name) {
   return std::string(dir != nullptr ? dir : "/tmp") + "/rivermap_record_test_" + std::to_string(::getpid()) + "_" + name;
 }
 
-// A message of topic t whose serialized form is not the default's: its
-// timestamps are set, and for the sequence-carrying types, the sequences too.
+// A default message of topic t with a unique publish timestamp, serialized;
+// the LaserScan written after these covers sequence content.
 std::vector<std::byte> sample_cdr(const msgs::TopicInfo& t, std::uint64_t stamp) {
   void* m = t.codec->create();
   t.codec->set_timestamp(m, stamp);
   std::vector<std::byte> buf(t.codec->max_serialized_size());
   Result<std::size_t> n = t.codec->serialize(m, buf);
   EXPECT_TRUE(n.is_ok()) << t.name;
-  // Fill the payload after the encapsulation+timestamps with a pattern by
-  // decoding a patterned buffer: simpler to flip scalars via a known type below.
   buf.resize(n.is_ok() ? *n : 0);
   t.codec->destroy(m);
   return buf;
