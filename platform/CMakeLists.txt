@@ -20,10 +20,11 @@ if(NOT CMAKE_CXX_FLAGS MATCHES "sanitize")
 endif()
 
 rivermap_library(rivermap_runtime
-  SOURCES runtime/replay_scheduler.cpp runtime/health_state.cpp
+  SOURCES runtime/replay_scheduler.cpp runtime/health_state.cpp runtime/configure_module.cpp
   DEPS rivermap_msgs rivermap_config rivermap_clock)
 rivermap_library(rivermap_record SOURCES record/recording.cpp DEPS rivermap_mcap rivermap_runtime)
 add_subdirectory(dds)
+add_subdirectory(flight)
 
 if(RIVERMAP_BUILD_TESTS)
   rivermap_test(runtime_test SOURCES runtime/test/replay_scheduler_test.cpp DEPS rivermap_runtime)

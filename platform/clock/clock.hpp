@@ -20,13 +20,24 @@ class Clock {
   virtual TimeNs now_ns() const = 0;
 };
 
-// Flight clock: CLOCK_MONOTONIC, offset so that the mission starts near 0
-// is not assumed; drivers map sensor clocks onto this one.
+// Flight clock: CLOCK_MONOTONIC, shifted by a fixed offset. By default it
+// reads CLOCK_MONOTONIC itself; a real-time replay starts it at the
+// recording's first log time, so recorded stamps and the clock agree.
+// Drivers map sensor clocks onto this one.
 class SteadyClock final : public Clock {
  public:
+  SteadyClock() = default;
+  // The clock reads mission_now_ns at construction and then advances with
+  // CLOCK_MONOTONIC.
+  explicit SteadyClock(TimeNs mission_now_ns);
   TimeNs now_ns() const override;
   // Blocks the calling thread until the clock reads at least t_ns.
   void sleep_until(TimeNs t_ns) const;
+  // The CLOCK_MONOTONIC reading at which this clock reads t_ns.
+  TimeNs to_monotonic_ns(TimeNs t_ns) const { return t_ns - offset_ns_; }
+
+ private:
+  TimeNs offset_ns_ = 0;  // mission = monotonic + offset (unsigned wrap-around arithmetic)
 };
 
 // Replay and test clock: time moves only when the scheduler sets it.

@@ -55,6 +55,8 @@ class ReaderListener final : public fdds::DataReaderListener {
     topic_.codec->reserve(sample_);
   }
   ~ReaderListener() override { topic_.codec->destroy(sample_); }
+  // Held while a callback runs; unsubscribe takes it to wait one out.
+  std::mutex& mutex() { return mutex_; }
   void on_data_available(fdds::DataReader* reader) override {
     fdds::SampleInfo info;
     std::lock_guard<std::mutex> lock(mutex_);
@@ -200,6 +202,7 @@ Participant::~Participant() {
   if (impl_->participant == nullptr) return;
   // Readers first: their listeners must not run while the rest goes away.
   for (fdds::DataReader* r : impl_->readers) {
+    if (r == nullptr) continue;  // unsubscribed
     r->set_listener(nullptr);
     ReturnCode_t rc = impl_->subscriber->delete_datareader(r);
     (void)rc;  // nothing to do on teardown failure; the participant below takes the rest
@@ -243,7 +246,7 @@ Status Participant::publish(msgs::TopicId id, const void* msg) {
   return Status::ok();
 }
 
-Status Participant::subscribe(msgs::TopicId id, SampleHandler handler) {
+Status Participant::subscribe(msgs::TopicId id, SampleHandler handler, std::uint32_t* reader_id) {
   std::lock_guard<std::mutex> lock(impl_->mutex);
   Result<fdds::Topic*> t = impl_->topic(id);
   if (!t) return t.status();
@@ -259,8 +262,24 @@ Status Participant::subscribe(msgs::TopicId id, SampleHandler handler) {
   auto listener = std::make_unique<ReaderListener>(info, std::move(handler));
   fdds::DataReader* r = impl_->subscriber->create_datareader(*t, rq, listener.get());
   if (r == nullptr) return Status(ErrorCode::kInternal, "cannot create DDS reader on " + std::string(info.name));
+  if (reader_id != nullptr) *reader_id = static_cast<std::uint32_t>(impl_->readers.size());
   impl_->readers.push_back(r);
   impl_->listeners.push_back(std::move(listener));
+  return Status::ok();
+}
+
+Status Participant::unsubscribe(std::uint32_t reader_id) {
+  std::lock_guard<std::mutex> lock(impl_->mutex);
+  if (reader_id >= impl_->readers.size() || impl_->readers[reader_id] == nullptr) {
+    return Status(ErrorCode::kInvalidArgument, "no DDS reader " + std::to_string(reader_id));
+  }
+  fdds::DataReader* r = impl_->readers[reader_id];
+  r->set_listener(nullptr);
+  { std::lock_guard<std::mutex> wait_for_callback(impl_->listeners[reader_id]->mutex()); }
+  const ReturnCode_t rc = impl_->subscriber->delete_datareader(r);
+  impl_->readers[reader_id] = nullptr;
+  impl_->listeners[reader_id].reset();
+  if (rc != ReturnCode_t::RETCODE_OK) return Status(ErrorCode::kInternal, "cannot delete DDS reader " + std::to_string(reader_id));
   return Status::ok();
 }
 
@@ -276,6 +295,7 @@ int Participant::matched_writers(msgs::TopicId id) const {
   std::lock_guard<std::mutex> lock(impl_->mutex);
   int n = 0;
   for (fdds::DataReader* r : impl_->readers) {
+    if (r == nullptr) continue;
     if (r->get_topicdescription()->get_name() != msgs::topic_info(id).name) continue;
     fdds::SubscriptionMatchedStatus s;
     if (r->get_subscription_matched_status(s) == ReturnCode_t::RETCODE_OK) n += s.current_count;

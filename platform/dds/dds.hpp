@@ -77,7 +77,11 @@ class Participant {
   Status ensure_writer(msgs::TopicId topic);
   // Registers a reader; handler gets each sample. The sample buffer is owned
   // by the reader and reused (no allocation per sample for bounded types).
-  Status subscribe(msgs::TopicId topic, SampleHandler handler);
+  // reader_id (optional) receives a handle for unsubscribe().
+  Status subscribe(msgs::TopicId topic, SampleHandler handler, std::uint32_t* reader_id = nullptr);
+  // Deletes the reader; returns once no callback of it is running, so the
+  // handler's captures may be destroyed afterwards.
+  Status unsubscribe(std::uint32_t reader_id);
   // Writers matched to readers of this topic (any participant), for tests/tools.
   int matched_readers(msgs::TopicId topic) const;
   int matched_writers(msgs::TopicId topic) const;

@@ -22,11 +22,18 @@ extern "C" void* __real_malloc(std::size_t size);
 namespace {
 thread_local std::uint64_t g_thread_allocs = 0;
 thread_local std::uint64_t g_thread_bytes = 0;
+thread_local std::uint64_t g_runtime_bytes = 0;
+thread_local int g_runtime_depth = 0;
 }  // namespace
 
 namespace rivermap::runtime {
 std::uint64_t thread_allocation_count() { return g_thread_allocs; }
 std::uint64_t thread_allocated_bytes() { return g_thread_bytes; }
+std::uint64_t thread_runtime_bytes() { return g_runtime_bytes; }
+RuntimeAllocationScope::RuntimeAllocationScope() : start_(g_thread_bytes) { ++g_runtime_depth; }
+RuntimeAllocationScope::~RuntimeAllocationScope() {
+  if (--g_runtime_depth == 0) g_runtime_bytes += g_thread_bytes - start_;  // nested scopes count once
+}
 }  // namespace rivermap::runtime
 
 namespace {

@@ -5,7 +5,7 @@
 #include <limits>
 #include <string>
 
-#include "platform/runtime/alloc_hook.hpp"
+#include "platform/runtime/configure_module.hpp"
 
 namespace rivermap::runtime {
 
@@ -288,21 +288,8 @@ Status ReplayScheduler::configure() {
   if (!hp) return hp.status();
   for (auto& slot : im.modules) {
     im.contexts.push_back(std::make_unique<ModuleContext>(*slot, im.config));
-    // Bytes requested on this thread during configure: exact and
-    // deterministic (modules configure on the caller's thread).
-    const std::uint64_t before = thread_allocated_bytes();
-    const Status st = slot->module->configure(*im.contexts.back());
-    const std::uint64_t after = thread_allocated_bytes();
-    if (!st) return Status(st.code(), std::string(slot->spec.name) + ": " + st.message());
-    slot->health.memory_budget_bytes = slot->spec.memory_budget_bytes;
-    slot->health.memory_used_bytes = after > before ? after - before : 0;
-    if (slot->health.memory_used_bytes > slot->spec.memory_budget_bytes) {
-      return Status(ErrorCode::kCapacity,
-                    std::string(slot->spec.name) + ": configure allocated " +
-                        std::to_string(slot->health.memory_used_bytes) + " bytes, over its budget of " +
-                        std::to_string(slot->spec.memory_budget_bytes) + " bytes");
-    }
-    slot->health.state = msg::MODULE_STATE_RUNNING;
+    Status st = configure_module(*slot->module, slot->spec, *im.contexts.back(), slot->health);
+    if (!st) return st;
   }
   im.heap.reserve(im.options.max_pending_events + im.timers.size() + im.modules.size());
   for (auto& slot : im.modules) slot->health_msg = msg::ModuleHealth();

@@ -7,6 +7,7 @@
 #include <array>
 #include <cstdio>
 #include <fstream>
+#include <regex>
 #include <string>
 #include <vector>
 
@@ -138,6 +139,29 @@ TEST(Cli, UsageErrors) {
     EXPECT_EQ(h.code, 0) << cmd;
     EXPECT_NE(h.out.find("usage: rivermap"), std::string::npos) << cmd;
   }
+}
+
+TEST(Cli, RealtimeRunsTheModulesOnTheirThreadsOverDds) {
+  const CliRun r = rivermap("run --realtime --out '" + tmpdir() + "/rt'");
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("mode:     realtime (not deterministic)"), std::string::npos) << r.out;
+  std::ifstream f(tmpdir() + "/rt/summary.json");
+  const std::string json((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+  EXPECT_NE(json.find("\"mode\": \"realtime\""), std::string::npos) << json;
+  // Every IMU, laser, encoder, GPS and altimeter message reached the watchdog
+  // through DDS: 2000 + 800 + 1600 + 26 + 400 = 4826, plus its 10 Hz checks.
+  EXPECT_NE(json.find("\"inputs_delivered\": 4826"), std::string::npos) << json;
+  EXPECT_NE(json.find("rt/system/health"), std::string::npos) << json;
+  std::smatch steps;
+  ASSERT_TRUE(std::regex_search(json, steps, std::regex("\"sensor_watchdog\", \"state\": \"stopped\", \"steps\": ([0-9]+)")))
+      << json;
+  const long module_steps = std::stol(steps[1].str());
+  // One step per message plus ~215 checks at 10 Hz over 21.5 s; best-effort
+  // sensor topics may lose a few samples on a loaded machine (sanitizers).
+  EXPECT_GE(module_steps, 4826 * 98 / 100) << "one step per message plus the 10 Hz checks";
+  EXPECT_LE(module_steps, 4826 + 220);
+  EXPECT_EQ(rivermap("run --realtime --no-dds").code, rivermap::cli::kExitUsage);
+  EXPECT_EQ(rivermap("run --realtime --speed 2").code, rivermap::cli::kExitUsage);
 }
 
 TEST(Cli, RecordCapturesLiveTopicsFromARun) {

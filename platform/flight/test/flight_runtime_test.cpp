@@ -1,0 +1,156 @@
+#include "platform/flight/flight_runtime.hpp"
+
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <chrono>
+#include <thread>
+
+namespace rivermap::flight {
+namespace {
+
+constexpr auto kWaitLimit = std::chrono::seconds(10);
+constexpr auto kPoll = std::chrono::milliseconds(10);
+
+template <typename F>
+bool wait_for(F&& done) {
+  const auto end = std::chrono::steady_clock::now() + kWaitLimit;
+  while (std::chrono::steady_clock::now() < end) {
+    if (done()) return true;
+    std::this_thread::sleep_for(kPoll);
+  }
+  return done();
+}
+
+// On the safety thread: turns each IMU sample into a VelocityLimits and
+// records the thread it ran on.
+class Relay final : public runtime::Module {
+ public:
+  runtime::ModuleSpec spec() const override { return {"relay", runtime::ThreadClass::kSafety, 256 * 1024}; }
+  Status configure(runtime::ModuleContext& ctx) override {
+    Result<runtime::Publisher<msg::VelocityLimits>> pub = ctx.advertise(msgs::topics::velocity_limits);
+    if (!pub) return pub.status();
+    pub_ = *pub;
+    return ctx.subscribe(msgs::topics::imu, 8, [this](const msg::Imu& m) {
+      out_.timestamp_sample(m.timestamp_sample());
+      out_.max_speed_up_m_s(static_cast<float>(m.angular_velocity_rad_s()[0]));
+      char name[32] = {};
+      pthread_getname_np(pthread_self(), name, sizeof(name));
+      thread_ok.store(std::string_view(name) == "rm_safety");
+      Status st = pub_.publish(out_);
+      if (st) relayed.fetch_add(1);
+    });
+  }
+  std::atomic<int> relayed{0};
+  std::atomic<bool> thread_ok{false};
+
+ private:
+  runtime::Publisher<msg::VelocityLimits> pub_;
+  msg::VelocityLimits out_;
+};
+
+// On the mapping thread (500 ms period): a timer step that takes 600 ms.
+class Slow final : public runtime::Module {
+ public:
+  runtime::ModuleSpec spec() const override { return {"slow", runtime::ThreadClass::kMapping, 64 * 1024}; }
+  Status configure(runtime::ModuleContext& ctx) override {
+    return ctx.add_timer(100 * kNsPerMs, [this](TimeNs) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(600));
+      ticks.fetch_add(1);
+    });
+  }
+  std::atomic<int> ticks{0};
+};
+
+dds::Participant& shared_participant() {
+  // One participant per test process (Fast DDS does not reuse participant ids).
+  static std::unique_ptr<dds::Participant> p = [] {
+    dds::DdsOptions o;
+    o.domain_id = static_cast<std::uint32_t>(getpid() % 200 + 10);
+    o.participant_name = "flight_test";
+    Result<std::unique_ptr<dds::Participant>> r = dds::Participant::create(o);
+    EXPECT_TRUE(r.is_ok()) << r.status().to_string();
+    return r.is_ok() ? std::move(*r) : nullptr;
+  }();
+  return *p;
+}
+
+TEST(FlightRuntime, ModuleOnItsThreadReceivesAndPublishesOverDds) {
+  dds::Participant& p = shared_participant();
+  std::atomic<int> received{0};
+  std::atomic<float> last_value{0.0f};
+  std::uint32_t reader = 0;
+  ASSERT_TRUE(p.subscribe(msgs::TopicId::velocity_limits, [&](const void* m) {
+                 last_value.store(static_cast<const msg::VelocityLimits*>(m)->max_speed_up_m_s());
+                 received.fetch_add(1);
+               }, &reader).is_ok());
+  ASSERT_TRUE(p.ensure_writer(msgs::TopicId::imu).is_ok());
+
+  config::Config cfg = config::Config::empty();
+  SteadyClock clock(5 * kNsPerSecond);
+  FlightRuntime rt(cfg, p, clock, FlightOptions{.realtime = true, .health_period_ns = 200 * kNsPerMs});
+  Relay relay;
+  rt.add_module(relay);
+  ASSERT_TRUE(rt.configure().is_ok());
+  ASSERT_TRUE(rt.start().is_ok());
+  msg::Imu imu;
+  int sent = 0;
+  EXPECT_TRUE(wait_for([&] {
+    imu.timestamp_sample(clock.now_ns());
+    imu.angular_velocity_rad_s({static_cast<double>(++sent), 0, 0});
+    EXPECT_TRUE(p.publish(msgs::TopicId::imu, &imu).is_ok());
+    return received.load() >= 5;
+  }));
+  rt.stop();
+  EXPECT_TRUE(relay.thread_ok.load());
+  EXPECT_GE(relay.relayed.load(), 5);
+  EXPECT_GT(last_value.load(), 0.0f);
+  const runtime::HealthState h = rt.health(0);
+  EXPECT_EQ(h.state, msg::MODULE_STATE_STOPPED);
+  EXPECT_GE(h.steps, 5u);
+  EXPECT_EQ(h.deadline_misses, 0u);
+  EXPECT_GT(h.memory_used_bytes, 0u);
+  // The real-time setup either took effect or said once, per kind, why not.
+  for (const std::string& n : rt.notes()) EXPECT_FALSE(n.empty());
+  EXPECT_LE(rt.notes().size(), 3u);
+  ASSERT_TRUE(p.unsubscribe(reader).is_ok());
+}
+
+TEST(FlightRuntime, OverlongStepIsADeadlineMissAndHealthIsPublished) {
+  dds::Participant& p = shared_participant();
+  std::atomic<std::uint64_t> published_misses{0};
+  std::uint32_t reader = 0;
+  ASSERT_TRUE(p.subscribe(msgs::TopicId::health, [&](const void* m) {
+                 const auto* h = static_cast<const msg::ModuleHealth*>(m);
+                 if (std::string_view(h->module_name().data()) == "slow") published_misses.store(h->deadline_misses());
+               }, &reader).is_ok());
+  config::Config cfg = config::Config::empty();
+  SteadyClock clock;
+  FlightRuntime rt(cfg, p, clock, FlightOptions{.realtime = false, .health_period_ns = 100 * kNsPerMs});
+  Slow slow;
+  rt.add_module(slow);
+  ASSERT_TRUE(rt.configure().is_ok());
+  ASSERT_TRUE(rt.start().is_ok());
+  EXPECT_TRUE(wait_for([&] { return published_misses.load() >= 2; }));
+  rt.stop();
+  const runtime::HealthState h = rt.health(0);
+  EXPECT_GE(h.deadline_misses, 2u);
+  EXPECT_EQ(h.deadline_misses, h.steps);  // every 600 ms step overran the 500 ms period
+  EXPECT_TRUE(rt.notes().empty());  // realtime off: nothing attempted, nothing to report
+  ASSERT_TRUE(p.unsubscribe(reader).is_ok());
+}
+
+TEST(FlightRuntime, ThreadTableOrdersPrioritiesSafetyFirst) {
+  EXPECT_GT(thread_entry(runtime::ThreadClass::kSafety).fifo_priority,
+            thread_entry(runtime::ThreadClass::kEstimation).fifo_priority);
+  EXPECT_GT(thread_entry(runtime::ThreadClass::kEstimation).fifo_priority,
+            thread_entry(runtime::ThreadClass::kPerception).fifo_priority);
+  EXPECT_GT(thread_entry(runtime::ThreadClass::kPerception).fifo_priority,
+            thread_entry(runtime::ThreadClass::kMapping).fifo_priority);
+  EXPECT_GT(thread_entry(runtime::ThreadClass::kMapping).fifo_priority,
+            thread_entry(runtime::ThreadClass::kSystem).fifo_priority);
+}
+
+}  // namespace
+}  // namespace rivermap::flight
