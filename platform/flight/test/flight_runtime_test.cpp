@@ -5,7 +5,10 @@
 
 #include <atomic>
 #include <chrono>
+#include <cstdio>
 #include <thread>
+
+#include "tests/support/alloc_counter.hpp"
 
 namespace rivermap::flight {
 namespace {
@@ -139,6 +142,45 @@ TEST(FlightRuntime, OverlongStepIsADeadlineMissAndHealthIsPublished) {
   EXPECT_EQ(h.deadline_misses, h.steps);  // every 600 ms step overran the 500 ms period
   EXPECT_TRUE(rt.notes().empty());  // realtime off: nothing attempted, nothing to report
   ASSERT_TRUE(p.unsubscribe(reader).is_ok());
+}
+
+// What a write costs the publishing thread inside Fast DDS 2.9, after
+// warm-up, for a best-effort sensor topic and a reliable safety topic (the
+// in-process reader's take runs on this thread too). Measured 1 and 11 per
+// write; the flight path is therefore NOT allocation-free inside Fast DDS.
+// This pins the figures so that a regression (or an improvement to record)
+// shows up.
+constexpr double kBestEffortAllocsPerWrite = 1.0;
+constexpr double kReliableAllocsPerWrite = 11.0;
+
+TEST(FlightRuntime, DdsWriteAllocationsOnThePublishingThread) {
+  dds::Participant& p = shared_participant();
+  std::atomic<int> got_imu{0}, got_limits{0};
+  std::uint32_t r1 = 0, r2 = 0;
+  ASSERT_TRUE(p.subscribe(msgs::TopicId::imu, [&](const void*) { got_imu.fetch_add(1); }, &r1).is_ok());
+  ASSERT_TRUE(p.subscribe(msgs::TopicId::velocity_limits, [&](const void*) { got_limits.fetch_add(1); }, &r2).is_ok());
+  msg::Imu imu;
+  msg::VelocityLimits limits;
+  ASSERT_TRUE(wait_for([&] {
+    EXPECT_TRUE(p.publish(msgs::TopicId::imu, &imu).is_ok());
+    EXPECT_TRUE(p.publish(msgs::TopicId::velocity_limits, &limits).is_ok());
+    return got_imu.load() > 50 && got_limits.load() > 50;
+  }));
+  constexpr int kWrites = 200;
+  test::AllocationScope imu_scope;
+  for (int i = 0; i < kWrites; ++i) ASSERT_TRUE(p.publish(msgs::TopicId::imu, &imu).is_ok());
+  const std::uint64_t imu_allocs = imu_scope.allocations();
+  test::AllocationScope limits_scope;
+  for (int i = 0; i < kWrites; ++i) ASSERT_TRUE(p.publish(msgs::TopicId::velocity_limits, &limits).is_ok());
+  const std::uint64_t limits_allocs = limits_scope.allocations();
+  std::printf("DDS write allocations per message on the publishing thread: imu %.2f, velocity_limits %.2f\n",
+              static_cast<double>(imu_allocs) / kWrites, static_cast<double>(limits_allocs) / kWrites);
+  EXPECT_LE(static_cast<double>(imu_allocs) / kWrites, kBestEffortAllocsPerWrite);
+  EXPECT_LE(static_cast<double>(limits_allocs) / kWrites, kReliableAllocsPerWrite);
+  RecordProperty("imu_allocs_per_write", std::to_string(static_cast<double>(imu_allocs) / kWrites));
+  RecordProperty("limits_allocs_per_write", std::to_string(static_cast<double>(limits_allocs) / kWrites));
+  ASSERT_TRUE(p.unsubscribe(r1).is_ok());
+  ASSERT_TRUE(p.unsubscribe(r2).is_ok());
 }
 
 TEST(FlightRuntime, ThreadTableOrdersPrioritiesSafetyFirst) {
