@@ -312,9 +312,12 @@ Status ReplayScheduler::run(InputSource& input, const std::function<void(TimeNs)
     }
   }
   const Status in = input.status();
-  // Let the last inputs propagate, firing the timers due up to the last input.
+  // Let the last inputs propagate and fire the timers due up to the last
+  // input; ticks scheduled after it are dropped, so the run ends with the data.
   im.run_events_until(im.clock.now_ns());
   im.timers_running = false;
+  std::erase_if(im.heap, [](const Impl::Event& e) { return e.kind != Impl::EventKind::kMessage; });
+  std::make_heap(im.heap.begin(), im.heap.end(), std::greater<>());
   im.run_events_until(kNever);
   // One closing health message per module.
   for (auto& slot : im.modules) {
@@ -325,7 +328,7 @@ Status ReplayScheduler::run(InputSource& input, const std::function<void(TimeNs)
   im.run_events_until(kNever);
   im.stats.last_time_ns = im.clock.now_ns();
   if (!in) return in;
-  if (!first_error && im.stats.inputs_corrupt > 0) {
+  if (im.stats.inputs_corrupt > 0) {
     return Status(ErrorCode::kCorrupt, std::to_string(im.stats.inputs_corrupt) +
                                            " recorded messages could not be decoded; first: " +
                                            first_error.message());

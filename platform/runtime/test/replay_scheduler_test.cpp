@@ -229,6 +229,69 @@ TEST(ReplayScheduler, ReplayIsBitIdenticalAndTheDigestSeesOneChangedValue) {
   EXPECT_NE(a, c);
 }
 
+// Recorded IMU samples as an InputSource, serialized like a recording.
+class VectorInput final : public InputSource {
+ public:
+  explicit VectorInput(const std::vector<TimeNs>& times) {
+    const msgs::TopicCodec& codec = *msgs::topic_info(msgs::TopicId::imu).codec;
+    for (TimeNs t : times) {
+      msg::Imu m = imu_sample(t, 1.0);
+      m.timestamp(t);
+      std::vector<std::byte> buf(codec.max_serialized_size());
+      Result<std::size_t> n = codec.serialize(&m, buf);
+      EXPECT_TRUE(n.is_ok());
+      buf.resize(*n);
+      items_.push_back({t, std::move(buf)});
+    }
+  }
+  bool next(Item& out) override {
+    if (next_ == items_.size()) return false;
+    out = Item{msgs::TopicId::imu, items_[next_].first, items_[next_].second};
+    ++next_;
+    return true;
+  }
+  void corrupt(std::size_t i) { items_[i].second.resize(3); }
+
+ private:
+  std::vector<std::pair<TimeNs, std::vector<std::byte>>> items_;
+  std::size_t next_ = 0;
+};
+
+TEST(ReplayScheduler, RunEndsWithTheDataAndFiresNoTimerAfterTheLastInput) {
+  config::Config cfg = config::Config::empty();
+  ReplayScheduler s(cfg);
+  Relay relay;
+  Sink sink;  // 100 ms timer
+  s.add_module(relay);
+  s.add_module(sink);
+  ASSERT_TRUE(s.configure().is_ok());
+  VectorInput input({10 * kMs, 20 * kMs, 150 * kMs, 260 * kMs});
+  ASSERT_TRUE(s.run(input).is_ok());
+  EXPECT_EQ(relay.log.size(), 4u);
+  EXPECT_EQ(sink.seen.size(), 4u);
+  ASSERT_EQ(sink.ticks.size(), 2u);  // 110 and 210 ms; the 310 ms tick lies after the data
+  EXPECT_EQ(sink.ticks[0], 110 * kMs);
+  EXPECT_EQ(sink.ticks[1], 210 * kMs);
+  EXPECT_EQ(s.stats().inputs_delivered, 4u);
+  EXPECT_EQ(s.stats().last_time_ns, 260 * kMs);
+}
+
+TEST(ReplayScheduler, CorruptRecordedMessageIsCountedAndReplayGoesOn) {
+  config::Config cfg = config::Config::empty();
+  ReplayScheduler s(cfg);
+  Relay relay;
+  s.add_module(relay);
+  ASSERT_TRUE(s.configure().is_ok());
+  VectorInput input({10 * kMs, 20 * kMs, 30 * kMs});
+  input.corrupt(1);
+  const Status st = s.run(input);
+  EXPECT_EQ(st.code(), ErrorCode::kCorrupt);
+  EXPECT_NE(st.message().find("1 recorded messages could not be decoded"), std::string::npos) << st.message();
+  EXPECT_NE(st.message().find("rt/sensors/imu"), std::string::npos) << st.message();
+  EXPECT_EQ(s.stats().inputs_corrupt, 1u);
+  EXPECT_EQ(relay.log.size(), 2u);
+}
+
 TEST(Sha256, KnownVectors) {
   Sha256 empty;
   EXPECT_EQ(Sha256::hex(empty.finish()), "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855");
