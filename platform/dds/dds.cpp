@@ -1,5 +1,7 @@
 #include "platform/dds/dds.hpp"
 
+#include <atomic>
+
 #include <fastdds/dds/domain/DomainParticipant.hpp>
 #include <fastdds/dds/domain/DomainParticipantFactory.hpp>
 #include <fastdds/dds/publisher/DataWriter.hpp>
@@ -79,7 +81,8 @@ struct Participant::Impl {
   fdds::Publisher* publisher = nullptr;
   fdds::Subscriber* subscriber = nullptr;
   std::array<fdds::Topic*, msgs::kTopicCount> topics{};
-  std::array<fdds::DataWriter*, msgs::kTopicCount> writers{};
+  // Written once under `mutex`, read lock-free by publish() on any thread.
+  std::array<std::atomic<fdds::DataWriter*>, msgs::kTopicCount> writers{};
   std::vector<fdds::DataReader*> readers;
   std::vector<std::unique_ptr<ReaderListener>> listeners;
   mutable std::mutex mutex;
@@ -215,8 +218,8 @@ Participant::~Participant() {
 
 Status Participant::ensure_writer(msgs::TopicId id) {
   std::lock_guard<std::mutex> lock(impl_->mutex);
-  fdds::DataWriter*& w = impl_->writers[static_cast<std::size_t>(id)];
-  if (w != nullptr) return Status::ok();
+  std::atomic<fdds::DataWriter*>& slot = impl_->writers[static_cast<std::size_t>(id)];
+  if (slot.load(std::memory_order_acquire) != nullptr) return Status::ok();
   Result<fdds::Topic*> t = impl_->topic(id);
   if (!t) return t.status();
   const Qos q = qos_for(msgs::topic_info(id));
@@ -227,17 +230,18 @@ Status Participant::ensure_writer(msgs::TopicId id) {
   wq.history().depth = q.depth;
   if (q.deadline_ms > 0) wq.deadline().period = to_duration(q.deadline_ms);
   wq.endpoint().history_memory_policy = eprosima::fastrtps::rtps::PREALLOCATED_WITH_REALLOC_MEMORY_MODE;
-  w = impl_->publisher->create_datawriter(*t, wq);
+  fdds::DataWriter* w = impl_->publisher->create_datawriter(*t, wq);
   if (w == nullptr) return Status(ErrorCode::kInternal, "cannot create DDS writer on " + std::string(msgs::topic_info(id).name));
+  slot.store(w, std::memory_order_release);
   return Status::ok();
 }
 
 Status Participant::publish(msgs::TopicId id, const void* msg) {
-  fdds::DataWriter* w = impl_->writers[static_cast<std::size_t>(id)];
+  fdds::DataWriter* w = impl_->writers[static_cast<std::size_t>(id)].load(std::memory_order_acquire);
   if (w == nullptr) {
     Status st = ensure_writer(id);
     if (!st) return st;
-    w = impl_->writers[static_cast<std::size_t>(id)];
+    w = impl_->writers[static_cast<std::size_t>(id)].load(std::memory_order_acquire);
   }
   // DataWriter::write takes a non-const pointer but does not modify the sample.
   if (!w->write(const_cast<void*>(msg))) {
@@ -284,7 +288,7 @@ Status Participant::unsubscribe(std::uint32_t reader_id) {
 }
 
 int Participant::matched_readers(msgs::TopicId id) const {
-  fdds::DataWriter* w = impl_->writers[static_cast<std::size_t>(id)];
+  fdds::DataWriter* w = impl_->writers[static_cast<std::size_t>(id)].load(std::memory_order_acquire);
   if (w == nullptr) return 0;
   fdds::PublicationMatchedStatus s;
   if (w->get_publication_matched_status(s) != ReturnCode_t::RETCODE_OK) return 0;
