@@ -7,7 +7,6 @@
 #include <array>
 #include <cstdio>
 #include <fstream>
-#include <regex>
 #include <string>
 #include <vector>
 
@@ -152,10 +151,10 @@ TEST(Cli, RealtimeRunsTheModulesOnTheirThreadsOverDds) {
   // through DDS: 2000 + 800 + 1600 + 26 + 400 = 4826, plus its 10 Hz checks.
   EXPECT_NE(json.find("\"inputs_delivered\": 4826"), std::string::npos) << json;
   EXPECT_NE(json.find("rt/system/health"), std::string::npos) << json;
-  std::smatch steps;
-  ASSERT_TRUE(std::regex_search(json, steps, std::regex("\"sensor_watchdog\", \"state\": \"stopped\", \"steps\": ([0-9]+)")))
-      << json;
-  const long module_steps = std::stol(steps[1].str());
+  const std::string key = "\"sensor_watchdog\", \"state\": \"stopped\", \"steps\": ";
+  const std::size_t at = json.find(key);
+  ASSERT_NE(at, std::string::npos) << json;
+  const long module_steps = std::stol(json.substr(at + key.size()));
   // One step per message plus ~215 checks at 10 Hz over 21.5 s; best-effort
   // sensor topics may lose a few samples on a loaded machine (sanitizers).
   EXPECT_GE(module_steps, 4826 * 98 / 100) << "one step per message plus the 10 Hz checks";
