@@ -184,6 +184,19 @@ struct FlightRuntime::Impl {
     return st;
   }
 
+  void join_threads() {
+    for (auto& ex : executors) {
+      if (!ex->started) continue;
+      {
+        std::lock_guard<std::mutex> lock(ex->mutex);
+        ex->stop = true;
+      }
+      ex->cv.notify_all();
+      pthread_join(ex->thread, nullptr);
+      ex->started = false;
+    }
+  }
+
   // No DDS callback may reach a subscription after this.
   void unsubscribe_all() {
     for (std::uint32_t id : reader_ids) {
@@ -340,16 +353,7 @@ FlightRuntime::FlightRuntime(const config::Config& config, dds::Participant& par
 FlightRuntime::~FlightRuntime() {
   // Threads must not outlive the runtime; modules are the caller's, so their
   // stop() is left to an explicit stop().
-  for (auto& ex : impl_->executors) {
-    if (!ex->started) continue;
-    {
-      std::lock_guard<std::mutex> lock(ex->mutex);
-      ex->stop = true;
-    }
-    ex->cv.notify_all();
-    pthread_join(ex->thread, nullptr);
-    ex->started = false;
-  }
+  impl_->join_threads();
 }
 
 void FlightRuntime::add_module(runtime::Module& module) {
@@ -406,16 +410,7 @@ void FlightRuntime::stop() {
   if (im.stopped) return;
   im.stopped = true;
   im.unsubscribe_all();
-  for (auto& ex : im.executors) {
-    if (!ex->started) continue;
-    {
-      std::lock_guard<std::mutex> lock(ex->mutex);
-      ex->stop = true;
-    }
-    ex->cv.notify_all();
-    pthread_join(ex->thread, nullptr);
-    ex->started = false;
-  }
+  im.join_threads();
   for (auto& slot : im.modules) {
     if (!im.configured) break;
     slot->module->stop();
