@@ -12,13 +12,18 @@ function(rivermap_library name)
   target_link_libraries(${name} PUBLIC ${ARG_DEPS})
 endfunction()
 
-# rivermap_test(NAME SOURCES... [DEPS ...]) - one gtest binary, registered with ctest.
+# rivermap_test(NAME SOURCES... [DEPS ...] [PROPERTIES ...]) - one gtest
+# binary, registered with ctest (each test 120 s at most unless PROPERTIES
+# says otherwise).
 function(rivermap_test name)
-  cmake_parse_arguments(ARG "" "" "SOURCES;DEPS" ${ARGN})
+  cmake_parse_arguments(ARG "" "" "SOURCES;DEPS;PROPERTIES" ${ARGN})
+  if(NOT ARG_PROPERTIES)
+    set(ARG_PROPERTIES TIMEOUT 120)
+  endif()
   add_executable(${name} ${ARG_SOURCES} $<TARGET_OBJECTS:rivermap_alloc_hook_test>)
   target_compile_options(${name} PRIVATE ${RIVERMAP_WARNINGS})
   target_link_libraries(${name} PRIVATE ${ARG_DEPS} rivermap_test_support GTest::gtest GTest::gmock GTest::gtest_main)
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES ${ARG_PROPERTIES})
 endfunction()
 
 # rivermap_benchmark(NAME SOURCES... [DEPS ...])

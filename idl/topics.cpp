@@ -33,6 +33,8 @@ void reserve_sequences(msg::RiverProbabilityImage& m) {
   m.probability().reserve(msg::RIVER_IMAGE_MAX_PIXELS);
 }
 void reserve_sequences(msg::RiverMapTile& m) { m.cells().reserve(msg::RIVER_TILE_MAX_CELLS); }
+void reserve_sequences(msg::GtObstacleList& m) { m.obstacles().reserve(msg::GT_MAX_OBSTACLES); }
+void reserve_sequences(msg::GtRiverCenterline& m) { m.stations().reserve(msg::GT_MAX_STATIONS); }
 
 constexpr std::size_t kEncapsulationBytes = 4;
 

@@ -18,6 +18,7 @@
 #include "altimeterPubSubTypes.h"
 #include "collisionPubSubTypes.h"
 #include "encoderPubSubTypes.h"
+#include "ground_truthPubSubTypes.h"
 #include "gpsPubSubTypes.h"
 #include "healthPubSubTypes.h"
 #include "imagePubSubTypes.h"
@@ -63,7 +64,10 @@ enum class QosClass : std::uint8_t {
   X(collision_query, CollisionQuery, collision, "rt/safety/collision_query", kReliable, 0)              \
   X(collision_answer, CollisionAnswer, collision, "rt/safety/collision_answer", kReliable, 0)           \
   X(health, ModuleHealth, health, "rt/system/health", kLatched, 0)                                      \
-  X(gt_pose, PoseEstimate, pose, "rt/gt/pose", kState, 0)
+  X(gt_pose, PoseEstimate, pose, "rt/gt/pose", kState, 0)                                              \
+  X(gt_laser_mount, LaserMountTruth, ground_truth, "rt/gt/laser_mount", kLatched, 0)                    \
+  X(gt_obstacles, GtObstacleList, ground_truth, "rt/gt/obstacles", kLatched, 0)                         \
+  X(gt_river_centerline, GtRiverCenterline, ground_truth, "rt/gt/river_centerline", kLatched, 0)
 
 enum class TopicId : std::uint16_t {
 #define RIVERMAP_TOPIC_ENUM(handle, type, file, name, qos, deadline) handle,

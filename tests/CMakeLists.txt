@@ -1,4 +1,14 @@
 # Cross-module and end-to-end tests; unit tests sit in each module's test/.
-rivermap_test(cli_test SOURCES cli/cli_test.cpp DEPS rivermap_core)
-target_compile_definitions(cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>")
+
+# A 20 s slice of the smoke mission, generated once for the CLI tests.
+set(RIVERMAP_TEST_MISSION ${CMAKE_BINARY_DIR}/test-data/smoke20.mcap)
+add_test(NAME cli_mission_fixture
+         COMMAND rivermap sim --mission smoke --seed 3 --duration 20 --out ${RIVERMAP_TEST_MISSION})
+set_tests_properties(cli_mission_fixture PROPERTIES FIXTURES_SETUP cli_mission TIMEOUT 600)
+
+# Generating the full default mission under the sanitizers takes minutes.
+rivermap_test(cli_test SOURCES cli/cli_test.cpp DEPS rivermap_core
+              PROPERTIES TIMEOUT 900 FIXTURES_REQUIRED cli_mission)
+target_compile_definitions(cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
+                                            RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}")
 add_dependencies(cli_test rivermap)

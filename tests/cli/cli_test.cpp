@@ -54,6 +54,11 @@ void write_file(const std::string& path, const std::string& content) {
   f << content;
 }
 
+// The 20 s smoke slice the cli_mission_fixture test generated.
+const std::string kMission = std::string("'") + RIVERMAP_TEST_MISSION + "'";
+
+// The one test that generates the full default mission (smoke, fixed seed)
+// into an empty cache, and replays it twice.
 TEST(Cli, DefaultMissionDigestIsTheSameOnEveryRunAndOverDds) {
   const CliRun a = rivermap("run --out '" + tmpdir() + "/a' --no-dds");
   ASSERT_EQ(a.code, 0) << a.out;
@@ -62,26 +67,37 @@ TEST(Cli, DefaultMissionDigestIsTheSameOnEveryRunAndOverDds) {
   ASSERT_EQ(last_line(a.out).rfind("digest: ", 0), 0u) << a.out;
   EXPECT_EQ(last_line(a.out).size(), std::string("digest: ").size() + 64);
   EXPECT_EQ(last_line(a.out), last_line(b.out));
-  // summary.json carries the same digest; the watchdog saw the GPS outage.
+  EXPECT_NE(a.out.find("generating the default mission"), std::string::npos) << a.out;
+  EXPECT_EQ(b.out.find("generating the default mission"), std::string::npos) << "the second run uses the cache";
+  // summary.json carries the same digest.
   std::ifstream f(tmpdir() + "/a/summary.json");
   const std::string json((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
   EXPECT_NE(json.find("\"digest\": \"" + last_line(a.out).substr(8) + "\""), std::string::npos) << json;
-  EXPECT_NE(json.find("\"last_fault\": \"gps\""), std::string::npos) << json;
   // The outputs file opens and lists the health topic.
   const CliRun info = rivermap("info '" + tmpdir() + "/a/outputs.mcap'");
   ASSERT_EQ(info.code, 0) << info.out;
   EXPECT_NE(info.out.find("rt/system/health"), std::string::npos) << info.out;
 }
 
+// The line of `rivermap info` for a topic.
+std::string info_line(const std::string& info, const std::string& topic) {
+  const std::size_t at = info.find(topic + " ");
+  if (at == std::string::npos) return {};
+  return info.substr(at, info.find('\n', at) - at);
+}
+
 TEST(Cli, InfoShowsEverySensorAtItsRate) {
-  const CliRun run = rivermap("run --out '" + tmpdir() + "/c' --no-dds");
-  ASSERT_EQ(run.code, 0) << run.out;
-  const std::string mission = tmpdir() + "/cache/default-mission-demo-v2-seed20121.mcap";
-  const CliRun info = rivermap("info '" + mission + "'");
+  const CliRun info = rivermap("info " + kMission);
   ASSERT_EQ(info.code, 0) << info.out;
-  EXPECT_NE(info.out.find("rt/sensors/laser_scan"), std::string::npos);
-  EXPECT_NE(info.out.find("40.00"), std::string::npos) << info.out;   // laser
-  EXPECT_NE(info.out.find("100.00"), std::string::npos) << info.out;  // IMU
+  EXPECT_NE(info_line(info.out, "rt/sensors/laser_scan").find(" 40.00 "), std::string::npos) << info.out;
+  EXPECT_NE(info_line(info.out, "rt/sensors/imu").find(" 100.00 "), std::string::npos) << info.out;
+  // Two readings per scan, 18.75 ms apart: 1602 over 20.02 s = 79.98 Hz.
+  EXPECT_NE(info_line(info.out, "rt/sensors/sweep_encoder").find(" 79.98 "), std::string::npos) << info.out;
+  EXPECT_NE(info_line(info.out, "rt/sensors/altimeter").find(" 20.00 "), std::string::npos) << info.out;
+  EXPECT_NE(info_line(info.out, "rt/sensors/gps").find(" 2.00 "), std::string::npos) << info.out;
+  EXPECT_NE(info_line(info.out, "rt/gt/pose").find(" 200.00 "), std::string::npos) << info.out;
+  EXPECT_FALSE(info_line(info.out, "rt/sensors/sync_pulse").empty()) << info.out;
+  EXPECT_FALSE(info_line(info.out, "rt/gt/laser_mount").empty()) << info.out;
 }
 
 TEST(Cli, MissingFileIsAnInputErrorNamingTheFile) {
@@ -100,9 +116,7 @@ TEST(Cli, CorruptFileIsAnInputError) {
 }
 
 TEST(Cli, TruncatedFileReplaysWhatIsReadableAndExitsWithAnInputError) {
-  ASSERT_EQ(rivermap("run --out '" + tmpdir() + "/d' --no-dds").code, 0);
-  const std::string mission = tmpdir() + "/cache/default-mission-demo-v2-seed20121.mcap";
-  std::ifstream f(mission, std::ios::binary);
+  std::ifstream f(RIVERMAP_TEST_MISSION, std::ios::binary);
   std::string bytes((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
   ASSERT_GT(bytes.size(), 1000u);
   write_file(tmpdir() + "/cut.mcap", bytes.substr(0, bytes.size() / 2));
@@ -114,14 +128,14 @@ TEST(Cli, TruncatedFileReplaysWhatIsReadableAndExitsWithAnInputError) {
 
 TEST(Cli, BadConfigNamesTheKeyAndExitsWithAConfigError) {
   write_file(tmpdir() + "/bad.yaml", "sensor_watchdog:\n  imu_rate_hz: -3\n");
-  const CliRun r = rivermap("run --config '" + tmpdir() + "/bad.yaml' --out '" + tmpdir() + "/f' --no-dds");
+  const CliRun r = rivermap("run " + kMission + " --config '" + tmpdir() + "/bad.yaml' --out '" + tmpdir() + "/f' --no-dds");
   EXPECT_EQ(r.code, rivermap::cli::kExitConfig) << r.out;
   EXPECT_NE(r.out.find("sensor_watchdog.imu_rate_hz"), std::string::npos) << r.out;
   write_file(tmpdir() + "/typo.yaml", "sensor_watchdg:\n  imu_rate_hz: 100\n");
-  const CliRun t = rivermap("run --config '" + tmpdir() + "/typo.yaml' --out '" + tmpdir() + "/g' --no-dds");
+  const CliRun t = rivermap("run " + kMission + " --config '" + tmpdir() + "/typo.yaml' --out '" + tmpdir() + "/g' --no-dds");
   EXPECT_EQ(t.code, rivermap::cli::kExitConfig) << t.out;
   EXPECT_NE(t.out.find("sensor_watchdg"), std::string::npos) << t.out;
-  const CliRun m = rivermap("run --config '" + tmpdir() + "/none.yaml' --no-dds");
+  const CliRun m = rivermap("run " + kMission + " --config '" + tmpdir() + "/none.yaml' --no-dds");
   EXPECT_EQ(m.code, rivermap::cli::kExitInput) << m.out;
 }
 
@@ -133,32 +147,46 @@ TEST(Cli, UsageErrors) {
   const CliRun unknown = rivermap("record --topic rt/not/a/topic --out x.mcap");
   EXPECT_EQ(unknown.code, rivermap::cli::kExitUsage);
   EXPECT_NE(unknown.out.find("rt/not/a/topic"), std::string::npos);
-  for (const char* cmd : {"run", "info", "record"}) {
+  EXPECT_EQ(rivermap("sim --mission nowhere --out x.mcap").code, rivermap::cli::kExitUsage);
+  EXPECT_EQ(rivermap("sim --mission smoke").code, rivermap::cli::kExitUsage);
+  EXPECT_EQ(rivermap("sim --mission smoke --seed -2 --out x.mcap").code, rivermap::cli::kExitUsage);
+  for (const char* cmd : {"run", "info", "record", "sim"}) {
     const CliRun h = rivermap(std::string(cmd) + " --help");
     EXPECT_EQ(h.code, 0) << cmd;
     EXPECT_NE(h.out.find("usage: rivermap"), std::string::npos) << cmd;
   }
 }
 
+long json_number(const std::string& json, const std::string& key) {
+  const std::size_t at = json.find(key);
+  if (at == std::string::npos) return -1;
+  return std::stol(json.substr(at + key.size()));
+}
+
+std::string slurp(const std::string& path) {
+  std::ifstream f(path);
+  return std::string((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+}
+
 TEST(Cli, RealtimeRunsTheModulesOnTheirThreadsOverDds) {
-  const CliRun r = rivermap("run --realtime --out '" + tmpdir() + "/rt'");
+  // What the deterministic replay delivers from this file is the reference.
+  ASSERT_EQ(rivermap("run " + kMission + " --no-dds --out '" + tmpdir() + "/ref'").code, 0);
+  const long expected = json_number(slurp(tmpdir() + "/ref/summary.json"), "\"inputs_delivered\": ");
+  ASSERT_GT(expected, 4000);
+  const CliRun r = rivermap("run " + kMission + " --realtime --out '" + tmpdir() + "/rt'");
   ASSERT_EQ(r.code, 0) << r.out;
   EXPECT_NE(r.out.find("mode:     realtime (not deterministic)"), std::string::npos) << r.out;
-  std::ifstream f(tmpdir() + "/rt/summary.json");
-  const std::string json((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+  const std::string json = slurp(tmpdir() + "/rt/summary.json");
   EXPECT_NE(json.find("\"mode\": \"realtime\""), std::string::npos) << json;
-  // Every IMU, laser, encoder, GPS and altimeter message reached the watchdog
-  // through DDS: 2000 + 800 + 1600 + 26 + 400 = 4826, plus its 10 Hz checks.
-  EXPECT_NE(json.find("\"inputs_delivered\": 4826"), std::string::npos) << json;
+  // The player put every input the watchdog consumes on DDS...
+  EXPECT_EQ(json_number(json, "\"inputs_delivered\": "), expected) << json;
   EXPECT_NE(json.find("rt/system/health"), std::string::npos) << json;
-  const std::string key = "\"sensor_watchdog\", \"state\": \"stopped\", \"steps\": ";
-  const std::size_t at = json.find(key);
-  ASSERT_NE(at, std::string::npos) << json;
-  const long module_steps = std::stol(json.substr(at + key.size()));
-  // One step per message plus ~215 checks at 10 Hz over 21.5 s; best-effort
-  // sensor topics may lose a few samples on a loaded machine (sanitizers).
-  EXPECT_GE(module_steps, 4826 * 98 / 100) << "one step per message plus the 10 Hz checks";
-  EXPECT_LE(module_steps, 4826 + 220);
+  // ...and the watchdog, on its thread, stepped once per message received
+  // plus its 10 Hz checks over ~21.5 s. Best-effort sensor topics may lose a
+  // few samples on a loaded machine (sanitizers).
+  const long steps = json_number(json, "\"sensor_watchdog\", \"state\": \"stopped\", \"steps\": ");
+  EXPECT_GE(steps, expected * 98 / 100) << json;
+  EXPECT_LE(steps, expected + 220) << json;
   EXPECT_EQ(rivermap("run --realtime --no-dds").code, rivermap::cli::kExitUsage);
   EXPECT_EQ(rivermap("run --realtime --speed 2").code, rivermap::cli::kExitUsage);
 }
@@ -166,14 +194,13 @@ TEST(Cli, RealtimeRunsTheModulesOnTheirThreadsOverDds) {
 TEST(Cli, RecordCapturesLiveTopicsFromARun) {
   // A bounded recorder in the background, then a paced replay publishing on DDS.
   const std::string rec = tmpdir() + "/live.mcap";
-  ASSERT_EQ(rivermap("run --out '" + tmpdir() + "/h' --no-dds").code, 0);  // mission cached
-  const std::string cmd = "RIVERMAP_CACHE_DIR='" + tmpdir() + "/cache' " RIVERMAP_CLI_PATH
-                          " record --topic rt/system/health --duration 8 --out '" + rec + "' >/dev/null 2>&1 &";
+  const std::string cmd = RIVERMAP_CLI_PATH " record --topic rt/system/health --duration 8 --out '" + rec +
+                          "' >/dev/null 2>&1 &";
   ASSERT_EQ(std::system(cmd.c_str()), 0);
   ::sleep(2);  // let the recorder discover
-  const CliRun r = rivermap("run --speed 10 --out '" + tmpdir() + "/i'");
+  const CliRun r = rivermap("run " + kMission + " --speed 10 --out '" + tmpdir() + "/i'");
   ASSERT_EQ(r.code, 0) << r.out;
-  ::sleep(7);  // the recorder stops itself at 8 s
+  ::sleep(5);  // the recorder stops itself at 8 s
   const CliRun info = rivermap("info '" + rec + "'");
   ASSERT_EQ(info.code, 0) << info.out;
   EXPECT_NE(info.out.find("rt/system/health"), std::string::npos) << info.out;

@@ -25,12 +25,12 @@ int fail(std::string_view command, const Status& st);
 int cmd_run(const std::vector<std::string>& args);
 int cmd_info(const std::vector<std::string>& args);
 int cmd_record(const std::vector<std::string>& args);
+int cmd_sim(const std::vector<std::string>& args);
 
-// The bundled default mission: generated deterministically on first use and
-// cached (RIVERMAP_CACHE_DIR, else $XDG_CACHE_HOME/rivermap, else ~/.cache/rivermap).
+// The bundled default mission (the simulator's smoke mission, fixed seed):
+// generated on first use and cached (RIVERMAP_CACHE_DIR, else
+// $XDG_CACHE_HOME/rivermap, else ~/.cache/rivermap).
 Result<std::string> default_mission_path(bool show_progress);
-// Writes the demo mission to path (exposed for tests).
-Status write_demo_mission(const std::string& path, std::uint64_t seed);
 
 bool stderr_is_terminal();
 // mkdir -p.

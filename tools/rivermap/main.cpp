@@ -17,6 +17,8 @@ commands:
         topics, types, message counts, rates and time span of a recording
   record --topic T [--topic T ...] --out FILE.mcap [--duration S] [--config FILE]
         record live DDS topics
+  sim --mission {smoke|river2km} [--seed N] [--duration S] --out FILE.mcap
+        generate a river mission with ground truth
 
 `rivermap <command> --help` describes each command.
 exit codes: 0 ok, 1 job failed, 2 usage, 3 bad input file, 4 bad config
@@ -35,6 +37,7 @@ int main(int argc, char** argv) {
   if (command == "run") return rivermap::cli::cmd_run(args);
   if (command == "info") return rivermap::cli::cmd_info(args);
   if (command == "record") return rivermap::cli::cmd_record(args);
+  if (command == "sim") return rivermap::cli::cmd_sim(args);
   std::fprintf(stderr, "rivermap: unknown command '%s'\n%s", command.c_str(), kUsage);
   return rivermap::cli::kExitUsage;
 }

@@ -1,0 +1,213 @@
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <fstream>
+#include <numbers>
+#include <string>
+#include <vector>
+
+#include "platform/record/recording.hpp"
+#include "tools/sim/laser_model.hpp"
+#include "tools/sim/sim.hpp"
+#include "tools/sim/trajectory.hpp"
+#include "tools/sim/world.hpp"
+
+namespace rivermap::sim {
+namespace {
+
+constexpr double kPi = std::numbers::pi;
+
+TEST(LaserModel, BeamFollowsEquationOneForTheNominalMount) {
+  const LaserMount m = nominal_laser_mount();
+  Eigen::Vector3d o, d;
+  laser_beam_body(m, 0.0, 0.0, o, d);
+  // T_m tilts the laser 45 deg about base y: mirror 0 points forward-down (FRD).
+  EXPECT_NEAR(d.x(), std::sqrt(0.5), 1e-12);
+  EXPECT_NEAR(d.y(), 0.0, 1e-12);
+  EXPECT_NEAR(d.z(), -std::sqrt(0.5), 1e-12);
+  EXPECT_NEAR((o - (m.t_body_base + m.t_m)).norm(), 0.0, 1e-12);
+  // A quarter sweep about base +x: (c, 0, -s) -> (c, s, 0).
+  laser_beam_body(m, kPi / 2, 0.0, o, d);
+  EXPECT_NEAR(d.x(), std::sqrt(0.5), 1e-12);
+  EXPECT_NEAR(d.y(), std::sqrt(0.5), 1e-12);
+  EXPECT_NEAR(d.z(), 0.0, 1e-12);
+  // The scan plane's normal stands 45 deg from the sweep axis.
+  const Eigen::Vector3d normal = m.q_m * Eigen::Vector3d::UnitZ();
+  EXPECT_NEAR(std::acos(normal.dot(Eigen::Vector3d::UnitX())), kPi / 4, 1e-12);
+  // Mirror +90 deg: the laser's y axis, unchanged by the 45 deg tilt about y.
+  laser_beam_body(m, 0.0, kPi / 2, o, d);
+  EXPECT_NEAR((d - Eigen::Vector3d::UnitY()).norm(), 0.0, 1e-12);
+}
+
+double clear_x(const World& w) {
+  for (double x = 20; x < w.length_m() - 20; x += 1.0) {
+    bool clear = true;
+    for (const Primitive& p : w.primitives()) {
+      if (p.kind == msg::OBSTACLE_TRUNK || p.kind == msg::OBSTACLE_CANOPY) continue;
+      if (p.max_x > x - 3 && p.min_x < x + 3) clear = false;
+    }
+    if (clear) return x;
+  }
+  return -1;
+}
+
+TEST(World, BeamOnTheWaterPlaneHasTheAnalyticRange) {
+  World w(WorldParams{.length_m = 300, .seed = 7});
+  const double x = clear_x(w);
+  ASSERT_GT(x, 0);
+  const Vec3 o(x, w.centerline_y(x), 4.0);
+  const Hit down = w.raycast(o, Vec3(0, 0, -1), 30);
+  EXPECT_EQ(down.surface, Surface::kWater);
+  EXPECT_NEAR(down.range_m, 4.0, 1e-3);
+  EXPECT_NEAR(down.normal.z(), 1.0, 1e-12);
+  // 30 deg off vertical along the river: range h / cos(30 deg).
+  const Vec3 d(std::sin(kPi / 6), 0, -std::cos(kPi / 6));
+  const Hit slant = w.raycast(o, d, 30);
+  EXPECT_EQ(slant.surface, Surface::kWater);
+  EXPECT_NEAR(slant.range_m, 4.0 / std::cos(kPi / 6), 1e-3);
+  // Straight up under open sky (no canopy stretch): nothing within 30 m.
+  if (!w.canopy_closed(x)) {
+    EXPECT_EQ(w.raycast(o, Vec3(0, 0, 1), 30).surface, Surface::kNone);
+  }
+}
+
+TEST(World, RiverWidthStaysWithinEightToFortyMetresAndBanksRise) {
+  for (std::uint64_t seed : {1u, 2u, 3u, 4u}) {
+    World w(WorldParams{.length_m = 1000, .seed = seed});
+    for (double x = 0; x <= 1000; x += 0.5) {
+      ASSERT_GE(w.width_m(x), 8.0);
+      ASSERT_LE(w.width_m(x), 40.0);
+      const double c = w.centerline_y(x);
+      EXPECT_EQ(w.terrain_height_m(x, c), 0.0);
+      // 3 m beyond the water's edge, perpendicular to the course: on the bank.
+      const double cd = w.centerline_dy(x), k = 1.0 / std::sqrt(1 + cd * cd);
+      const double off = w.width_m(x) / 2 + 3.0;
+      EXPECT_GT(w.terrain_height_m(x - cd * k * off, c + k * off), 1.0);
+    }
+  }
+}
+
+TEST(World, ThinObstaclesHaveThePapersSizesAndLeaveThePathClear) {
+  World w(WorldParams{.length_m = 1000, .seed = 3});
+  int branches = 0, vines = 0, bridges = 0, boats = 0;
+  for (const Primitive& p : w.primitives()) {
+    if (p.kind == msg::OBSTACLE_BRANCH) {
+      ++branches;
+      EXPECT_GE(2 * p.radius_m, 0.02);
+      EXPECT_LE(2 * p.radius_m, 0.05);
+      EXPECT_LT(std::fabs(p.p0.z() - p.p1.z()), 1.01);  // horizontal within 0.5 m each way
+    }
+    if (p.kind == msg::OBSTACLE_VINE) {
+      ++vines;
+      EXPECT_NEAR(p.p0.x(), p.p1.x(), 1e-12);  // vertical
+    }
+    if (p.kind == msg::OBSTACLE_BRANCH || p.kind == msg::OBSTACLE_VINE) {
+      EXPECT_GE(std::fabs(w.lateral_m(p.p1.x(), p.p1.y())), 1.99);  // the flight path stays clear
+    }
+    bridges += p.kind == msg::OBSTACLE_BRIDGE;
+    boats += p.kind == msg::OBSTACLE_BOAT;
+  }
+  EXPECT_GT(branches + vines, 20);
+  EXPECT_EQ(bridges, 3);
+  EXPECT_EQ(boats, 2);
+  EXPECT_TRUE(w.gps_denied(w.bridge_x()));
+}
+
+TEST(Trajectory, FlightIsWithinTheMissionEnvelopeAndSelfConsistent) {
+  World w(WorldParams{.length_m = 1000, .seed = 5});
+  Trajectory traj(w, true, 5);
+  EXPECT_GT(traj.path_length_m(), 1980.0);  // 2 x 990 m of x, longer along the meanders
+  EXPECT_LT(traj.path_length_m(), 2400.0);
+  double vmax = 0;
+  for (double t = 0; t < traj.duration_s(); t += 0.05) {
+    const VehicleState s = traj.state(t);
+    ASSERT_GE(s.p.z(), 2.0);
+    ASSERT_LE(s.p.z(), 6.0);
+    vmax = std::max(vmax, s.v.head<2>().norm());
+    // Derivatives agree with finite differences of the position.
+    const double h = 1e-3;
+    Vec3 p0, p1;
+    Eigen::Quaterniond q0, q1;
+    traj.pose(t - h, p0, q0);
+    traj.pose(t + h, p1, q1);
+    ASSERT_NEAR(((p1 - p0) / (2 * h) - s.v).norm(), 0.0, 2e-2) << t;
+  }
+  EXPECT_LE(vmax, 4.5 + 1e-3);  // along-course speed 1.5-4.5 m/s
+  EXPECT_GE(traj.state(30.0).v.head<2>().norm(), 1.5 - 1e-3);
+  // Hovering at the start (only the slow height change accelerates it): level,
+  // body z (FRD) points down and the specific force reads -(g + a_z) along it.
+  const VehicleState hover = traj.state(1.0);
+  const Vec3 f = hover.q.conjugate() * (hover.a + Vec3(0, 0, 9.80665));
+  EXPECT_NEAR(f.z(), -(9.80665 + hover.a.z()), 1e-9);
+  EXPECT_NEAR(f.head<2>().norm(), 0.0, 1e-9);
+  EXPECT_NEAR((hover.q * Vec3::UnitZ()).z(), -1.0, 1e-9);
+  EXPECT_NEAR(hover.w_body.norm(), 0.0, 1e-6);
+  // Yaw along the course: body x follows the centerline's tangent.
+  const VehicleState cruise = traj.state(30.0);
+  const Vec3 fwd = cruise.q * Vec3::UnitX();
+  EXPECT_NEAR(std::atan2(fwd.y(), fwd.x()), std::atan(w.centerline_dy(cruise.p.x())), 0.02);
+}
+
+std::string temp_path(const std::string& name) {
+  return "/tmp/rivermap_sim_test_" + std::to_string(::getpid()) + "_" + name;
+}
+
+std::string slurp(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  return std::string((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+}
+
+TEST(Simulate, ThreeSecondsOfSmokeHaveEverySensorAtItsRateAndAreDeterministic) {
+  const std::string a = temp_path("a.mcap"), b = temp_path("b.mcap"), c = temp_path("c.mcap");
+  SimReport rep;
+  ASSERT_TRUE(simulate(SimOptions{.mission = Mission::kSmoke, .seed = 11, .duration_limit_s = 3.0}, a, &rep).is_ok());
+  EXPECT_EQ(rep.gt_pose, 601u);   // 200 Hz, both ends
+  EXPECT_EQ(rep.imu, 301u);       // 100 Hz
+  EXPECT_EQ(rep.laser_scans, 121u);  // 40 Hz
+  EXPECT_EQ(rep.encoder, 242u);   // start and end of each scan
+  EXPECT_EQ(rep.altimeter, 61u);  // 20 Hz
+  EXPECT_EQ(rep.gps, 7u);         // 2 Hz
+  EXPECT_EQ(rep.laser_returns + rep.laser_no_returns, 121u * 1081u);
+  EXPECT_GT(rep.laser_returns, 121u * 1081u / 4);   // banks, trees and near water
+  EXPECT_GT(rep.laser_no_returns, 121u * 1081u / 20);  // sky and grazing water
+  SimReport rep2;
+  ASSERT_TRUE(simulate(SimOptions{.mission = Mission::kSmoke, .seed = 11, .duration_limit_s = 3.0}, b, &rep2).is_ok());
+  ASSERT_TRUE(simulate(SimOptions{.mission = Mission::kSmoke, .seed = 12, .duration_limit_s = 3.0}, c, nullptr).is_ok());
+  EXPECT_EQ(slurp(a), slurp(b));
+  EXPECT_NE(slurp(a), slurp(c));
+
+  // The recording replays as our topics, with the ground truth on rt/gt/*.
+  record::McapInput in;
+  ASSERT_TRUE(in.open(a).is_ok());
+  EXPECT_TRUE(in.skipped_channels().empty());
+  std::vector<std::string> topics;
+  for (const mcap::ChannelInfo& ch : in.reader().channels()) topics.push_back(ch.topic);
+  for (const char* t : {"rt/sensors/laser_scan", "rt/sensors/imu", "rt/sensors/gps", "rt/sensors/altimeter",
+                        "rt/sensors/sweep_encoder", "rt/sensors/sync_pulse", "rt/gt/pose", "rt/gt/laser_mount",
+                        "rt/gt/obstacles", "rt/gt/river_centerline"}) {
+    EXPECT_NE(std::find(topics.begin(), topics.end(), t), topics.end()) << t;
+  }
+  runtime::InputSource::Item item{};
+  msg::LaserMountTruth mount;
+  bool saw_mount = false;
+  while (in.next(item)) {
+    if (item.topic != msgs::TopicId::gt_laser_mount) continue;
+    ASSERT_TRUE(msgs::topic_info(item.topic).codec->deserialize(item.cdr, &mount).is_ok());
+    saw_mount = true;
+  }
+  ASSERT_TRUE(saw_mount);
+  // The true T_m differs from the hand-measured one by the injected 0.8 deg / 8 mm.
+  const Eigen::Quaterniond qt(mount.q_true()[0], mount.q_true()[1], mount.q_true()[2], mount.q_true()[3]);
+  const Eigen::Quaterniond qn(mount.q_nominal()[0], mount.q_nominal()[1], mount.q_nominal()[2], mount.q_nominal()[3]);
+  EXPECT_NEAR(qn.angularDistance(qt), 0.8 * kPi / 180, 1e-9);
+  const Eigen::Vector3d dt(mount.t_true_m()[0] - mount.t_nominal_m()[0], mount.t_true_m()[1] - mount.t_nominal_m()[1],
+                           mount.t_true_m()[2] - mount.t_nominal_m()[2]);
+  EXPECT_NEAR(dt.norm(), 0.008, 1e-12);
+  std::remove(a.c_str());
+  std::remove(b.c_str());
+  std::remove(c.c_str());
+}
+
+}  // namespace
+}  // namespace rivermap::sim
