@@ -90,6 +90,16 @@ int cmd_sim(const std::vector<std::string>& args) {
   std::printf("gps:       %llu fixes, %llu without a fix (canopy, bridge)\n", static_cast<unsigned long long>(rep.gps),
               static_cast<unsigned long long>(rep.gps_denied));
   std::printf("generated: %s in %.1f s (%.2f x real time)\n", out.c_str(), wall, rep.mission_s / wall);
+  auto rate = [&](const char* name, double secs, std::uint64_t n) {
+    std::printf("  %-10s %8.2f s  %10.1f messages/s  %6.2f x real time\n", name, secs, secs > 0 ? n / secs : 0.0,
+                secs > 0 ? rep.mission_s / secs : 0.0);
+  };
+  rate("laser", rep.laser_s, rep.laser_scans);
+  rate("imu", rep.imu_s, rep.imu);
+  rate("gps", rep.gps_s, rep.gps);
+  rate("altimeter", rep.altimeter_s, rep.altimeter);
+  rate("sync", rep.sync_s, rep.sync);
+  rate("gt pose", rep.gt_s, rep.gt_pose);
   return kExitOk;
 }
 

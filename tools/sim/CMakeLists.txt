@@ -4,3 +4,10 @@ rivermap_library(rivermap_sim SOURCES world.cpp trajectory.cpp sim.cpp DEPS rive
 if(RIVERMAP_BUILD_TESTS)
   rivermap_test(sim_test SOURCES test/sim_test.cpp DEPS rivermap_sim)
 endif()
+
+# Docs tool: one laser sweep as PNG (OpenCV for the image).
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
+add_executable(render_sweep render_sweep.cpp $<TARGET_OBJECTS:rivermap_alloc_hook>)
+target_compile_options(render_sweep PRIVATE ${RIVERMAP_WARNINGS})
+target_include_directories(render_sweep PRIVATE ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(render_sweep PRIVATE rivermap_sim ${OpenCV_LIBS})

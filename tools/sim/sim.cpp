@@ -1,5 +1,6 @@
 #include "tools/sim/sim.hpp"
 
+#include <chrono>
 #include <cmath>
 #include <limits>
 #include <numbers>
@@ -14,6 +15,17 @@
 namespace rivermap::sim {
 
 namespace {
+// Accumulates the wall time of a scope into a report field.
+class Timed {
+ public:
+  explicit Timed(double& acc) : acc_(acc), t0_(std::chrono::steady_clock::now()) {}
+  ~Timed() { acc_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0_).count(); }
+
+ private:
+  double& acc_;
+  std::chrono::steady_clock::time_point t0_;
+};
+
 constexpr double kPi = std::numbers::pi;
 constexpr double kDeg = kPi / 180.0;
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
@@ -76,6 +88,7 @@ Vec3 random_unit(Rng& rng) {
 
 Status simulate(const SimOptions& options, const std::string& out_path, SimReport* report) {
   SimReport rep;
+  const auto t_begin = std::chrono::steady_clock::now();
   const bool river2km = options.mission == Mission::kRiver2km;
   World world(WorldParams{.length_m = river2km ? 1000.0 : 300.0, .seed = options.seed});
   Trajectory traj(world, river2km, options.seed);
@@ -190,7 +203,8 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
   for (std::uint64_t k = 0; k <= ticks && st; ++k) {
     const double t = static_cast<double>(k * kTick_ns) / 1e9;
     const VehicleState s = traj.state(t);
-
+    {
+    Timed timed(rep.gt_s);
     gt.timestamp_sample(to_ns(t));
     gt.timestamp(to_ns(t));
     gt.source(msg::POSE_SOURCE_GROUND_TRUTH);
@@ -203,8 +217,10 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
     gt.velocity_covariance_m2_s2().fill(0.0);
     st = w.write(msgs::topics::gt_pose, gt);
     ++rep.gt_pose;
+    }
 
     if (st && k % kImuDivider == 0) {
+      Timed timed(rep.imu_s);
       gyro_bias += kGyroBiasWalk * std::sqrt(imu_dt) * Vec3(rng.gauss(1), rng.gauss(1), rng.gauss(1));
       accel_bias += kAccelBiasWalk * std::sqrt(imu_dt) * Vec3(rng.gauss(1), rng.gauss(1), rng.gauss(1));
       const double gn = kGyroNoise * std::sqrt(kImuRate_hz), an = kAccelNoise * std::sqrt(kImuRate_hz);
@@ -222,6 +238,7 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
     }
 
     while (st && next_camera_s <= t) {
+      Timed timed(rep.sync_s);
       sync.timestamp_sample(to_ns(next_camera_s) + kCameraSyncOffset_ns);
       sync.timestamp(to_ns(next_camera_s) + kCameraSyncOffset_ns + kImuLatency_ns);
       sync.source(msg::SYNC_SOURCE_CAMERA);
@@ -232,6 +249,7 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
     }
 
     if (st && k % kLaserDivider == 0) {
+      Timed timed(rep.laser_s);  // the scan, its encoder readings and sync pulse
       const TimeNs t0 = to_ns(t);
       const double step_s = static_cast<double>(kMirrorPeriod_ns) / kStepsPerTurn / 1e9;
       const double t_end = t + static_cast<double>(kSteps - 1) * step_s;
@@ -289,6 +307,7 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
     }
 
     if (st && k % kAltimeterDivider == 0) {
+      Timed timed(rep.altimeter_s);
       alt.timestamp_sample(to_ns(t));
       alt.timestamp(to_ns(t) + kImuLatency_ns);
       alt.height_above_water_m(static_cast<float>(s.p.z() + rng.gauss(kAltSigma_m)));
@@ -298,6 +317,7 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
     }
 
     if (st && k % static_cast<std::uint64_t>(gps_divider) == 0) {
+      Timed timed(rep.gps_s);
       const double dt = 1.0 / options.gps_rate_hz;
       multipath += kMultipathWalk * std::sqrt(dt) * Vec3(rng.gauss(1), rng.gauss(1), 0.5 * rng.gauss(1));
       multipath = multipath.cwiseMax(-kMultipathMax_m).cwiseMin(kMultipathMax_m);
@@ -330,6 +350,7 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
     }
   }
   Status closed = w.close();
+  rep.total_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_begin).count();
   if (report != nullptr) *report = rep;
   if (!st) return st;
   return closed;

@@ -48,6 +48,8 @@ struct SimReport {
   double path_length_m = 0.0;
   std::uint64_t laser_scans = 0, imu = 0, gps = 0, gps_denied = 0, altimeter = 0, encoder = 0, sync = 0, gt_pose = 0;
   std::uint64_t laser_returns = 0, laser_no_returns = 0;
+  // [s] generation time per sensor (steady clock of the tool; write included)
+  double laser_s = 0, imu_s = 0, gps_s = 0, altimeter_s = 0, sync_s = 0, gt_s = 0, total_s = 0;
 };
 
 Status simulate(const SimOptions& options, const std::string& out_path, SimReport* report);
