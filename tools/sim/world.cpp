@@ -22,6 +22,8 @@ constexpr double kPathClearance_m = 2.0;     // thin obstacles end this far from
 constexpr double kBridgeHalfLength_m = 4.0;
 constexpr double kBridgeDeckBottom_m = 8.0;
 constexpr double kGpsBridgeShadow_m = 12.0;
+constexpr double kCanopyBottomMin_m = 10.0;  // crowns over the river: underside 10-20 m up
+constexpr double kCanopyBottomMax_m = 20.0;
 
 double ray_sphere(const Vec3& o, const Vec3& d, const Vec3& c, double r, Vec3& n) {
   const Vec3 oc = o - c;
@@ -151,8 +153,8 @@ World::World(const WorldParams& params) : params_(params) {
   for (const auto& [x0, x1] : canopy_spans_) {
     for (double x = std::max(0.0, x0); x < std::min(L, x1); x += rng.uniform(4.0, 7.0)) {
       const double r = std::max(4.0, width_m(x) / 2 + rng.uniform(0.0, 3.0));
-      const double z = rng.uniform(10.0, 25.0 - 0.0) + r * 0.3;
-      add_sphere(Vec3(x, centerline_y(x) + rng.uniform(-2.0, 2.0), std::max(z, 10.0 + r)), r);
+      const double bottom = rng.uniform(kCanopyBottomMin_m, kCanopyBottomMax_m);
+      add_sphere(at_lateral(x, rng.uniform(-2.0, 2.0), bottom + r), r);
     }
   }
   // Thin obstacles: a branch or a vine every 20-40 m.

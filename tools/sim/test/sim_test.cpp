@@ -90,7 +90,7 @@ TEST(World, RiverWidthStaysWithinEightToFortyMetresAndBanksRise) {
 
 TEST(World, ThinObstaclesHaveThePapersSizesAndLeaveThePathClear) {
   World w(WorldParams{.length_m = 1000, .seed = 3});
-  int branches = 0, vines = 0, bridges = 0, boats = 0;
+  int branches = 0, vines = 0, bridges = 0, boats = 0, crowns_over_water = 0;
   for (const Primitive& p : w.primitives()) {
     if (p.kind == msg::OBSTACLE_BRANCH) {
       ++branches;
@@ -105,12 +105,18 @@ TEST(World, ThinObstaclesHaveThePapersSizesAndLeaveThePathClear) {
     if (p.kind == msg::OBSTACLE_BRANCH || p.kind == msg::OBSTACLE_VINE) {
       EXPECT_GE(std::fabs(w.lateral_m(p.p1.x(), p.p1.y())), 1.99);  // the flight path stays clear
     }
+    if (p.kind == msg::OBSTACLE_CANOPY && w.over_water(p.p0.x(), p.p0.y())) {
+      ++crowns_over_water;
+      EXPECT_GE(p.p0.z() - p.radius_m, 10.0 - 1e-9);  // the canopy closes 10-20 m above the water
+      EXPECT_LE(p.p0.z() - p.radius_m, 20.0 + 1e-9);
+    }
     bridges += p.kind == msg::OBSTACLE_BRIDGE;
     boats += p.kind == msg::OBSTACLE_BOAT;
   }
   EXPECT_GT(branches + vines, 20);
   EXPECT_EQ(bridges, 3);
   EXPECT_EQ(boats, 2);
+  EXPECT_GT(crowns_over_water, 10);
   EXPECT_TRUE(w.gps_denied(w.bridge_x()));
 }
 
