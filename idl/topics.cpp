@@ -35,6 +35,12 @@ void reserve_sequences(msg::RiverProbabilityImage& m) {
 void reserve_sequences(msg::RiverMapTile& m) { m.cells().reserve(msg::RIVER_TILE_MAX_CELLS); }
 void reserve_sequences(msg::GtObstacleList& m) { m.obstacles().reserve(msg::GT_MAX_OBSTACLES); }
 void reserve_sequences(msg::GtRiverCenterline& m) { m.stations().reserve(msg::GT_MAX_STATIONS); }
+void reserve_sequences(msg::GtRiverMask& m) { m.mask().reserve(msg::GT_MASK_MAX_PIXELS); }
+void reserve_sequences(msg::GtCanopyGrid& m) {
+  m.ground_m().reserve(msg::GT_CANOPY_MAX_CELLS);
+  m.canopy_top_m().reserve(msg::GT_CANOPY_MAX_CELLS);
+  m.clearance_m().reserve(msg::GT_CANOPY_MAX_CELLS);
+}
 
 constexpr std::size_t kEncapsulationBytes = 4;
 

@@ -67,7 +67,9 @@ enum class QosClass : std::uint8_t {
   X(gt_pose, PoseEstimate, pose, "rt/gt/pose", kState, 0)                                              \
   X(gt_laser_mount, LaserMountTruth, ground_truth, "rt/gt/laser_mount", kLatched, 0)                    \
   X(gt_obstacles, GtObstacleList, ground_truth, "rt/gt/obstacles", kLatched, 0)                         \
-  X(gt_river_centerline, GtRiverCenterline, ground_truth, "rt/gt/river_centerline", kLatched, 0)
+  X(gt_river_centerline, GtRiverCenterline, ground_truth, "rt/gt/river_centerline", kLatched, 0)      \
+  X(gt_river_mask, GtRiverMask, ground_truth, "rt/gt/river_mask", kSensorLarge, 0)                      \
+  X(gt_canopy_grid, GtCanopyGrid, ground_truth, "rt/gt/canopy_grid", kLatched, 0)
 
 enum class TopicId : std::uint16_t {
 #define RIVERMAP_TOPIC_ENUM(handle, type, file, name, qos, deadline) handle,
