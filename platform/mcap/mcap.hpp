@@ -8,9 +8,14 @@
 //   chunked:   (<Chunk><MessageIndex>*)* one MessageIndex per channel that has
 //                                        messages in the chunk, ascending channel id
 //   unchunked: <Message>*                written as they arrive
+//   <Metadata>*                          written outside any chunk when added
+//                                        (the open chunk is closed first), so
+//                                        they interleave with the chunks above
 //   <DataEnd data_section_crc>           CRC-32 of every byte from file offset 0
 //                                        (leading magic included) up to the DataEnd
-//   summary:   <Schema>* <Channel>* <Statistics> <ChunkIndex>*   (grouped by opcode)
+//   summary:   <Schema>* <Channel>* <Statistics> <ChunkIndex>* <MetadataIndex>*
+//                                        (grouped by opcode; MetadataIndex.length is
+//                                        the whole Metadata record, prefix included)
 //   <SummaryOffset>*                     one per non-empty summary group
 //   <Footer summary_start, summary_offset_start, summary_crc><Magic>
 //   summary_crc is the CRC-32 of every byte from summary_start through the
@@ -45,6 +50,10 @@
 //   cut short is ignored (summary_present = false) and statistics are then
 //   computed from the scan. A mismatching DataEnd CRC is reported in
 //   data_crc_mismatch/detail but does not drop data (chunks carry their own CRC).
+//   Metadata records are collected by the scan (a cut file keeps every one
+//   complete before the cut); with an intact summary, MetadataIndex entries
+//   pointing at well-formed Metadata records the scan did not reach are added
+//   too. metadata() is in file order; malformed ones are noted in detail.
 //   Every length field is checked against the bytes that remain; no input can
 //   make the reader read out of bounds, throw, or abort.
 //   Messages are delivered in log_time order; equal log_times keep file order.
@@ -98,6 +107,10 @@ class Writer {
                                const std::vector<std::pair<std::string, std::string>>& metadata = {});
   Status write(uint16_t channel_id, uint32_t sequence, uint64_t log_time_ns, uint64_t publish_time_ns,
                std::span<const std::byte> data);
+  // Writes a Metadata record (closing the open chunk first) and remembers it
+  // for the summary's Metadata Index. Entries keep their order; keys should
+  // be unique (the MCAP map type), which is not checked.
+  Status add_metadata(const std::string& name, const std::vector<std::pair<std::string, std::string>>& entries);
   // Closes the open chunk (if any) and hands everything written so far to the
   // OS, so that a crash afterwards loses nothing before this point.
   Status flush();
@@ -121,6 +134,11 @@ struct ChannelInfo {
   uint16_t schema_id = 0;
   std::string topic, message_encoding;
   std::vector<std::pair<std::string, std::string>> metadata;
+};
+
+struct MetadataRecord {
+  std::string name;
+  std::vector<std::pair<std::string, std::string>> entries;  // in file order
 };
 
 // data stays valid until the next call to next(), rewind(), open*() or the
@@ -171,6 +189,7 @@ class Reader {
 
   const std::vector<SchemaInfo>& schemas() const;    // ascending id
   const std::vector<ChannelInfo>& channels() const;  // ascending id
+  const std::vector<MetadataRecord>& metadata() const;  // file order
   const RecoveryReport& recovery() const;
   const std::string& profile() const;  // from the Header record ("" if none)
   const std::string& library() const;

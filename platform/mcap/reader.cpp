@@ -68,6 +68,26 @@ bool parse_channel(std::span<const std::byte> content, ChannelInfo& out) {
   return true;
 }
 
+// Every length is bounds-checked by wire::In; trailing bytes after the map are
+// ignored (room for future fields, as for the other records).
+bool parse_metadata(std::span<const std::byte> content, MetadataRecord& out) {
+  wire::In in(content);
+  wire::In map;
+  if (!(in.str(out.name) && in.u32_block(map))) return false;
+  out.entries.clear();
+  while (!map.empty()) {
+    std::pair<std::string, std::string> kv;
+    if (!map.str(kv.first) || !map.str(kv.second)) return false;
+    out.entries.push_back(std::move(kv));
+  }
+  return true;
+}
+
+struct MetadataIndexInfo {
+  uint64_t offset = 0, length = 0;
+  std::string name;
+};
+
 }  // namespace
 
 struct Reader::Impl {
@@ -77,6 +97,9 @@ struct Reader::Impl {
   std::map<uint16_t, ChannelInfo> channel_map;
   std::vector<SchemaInfo> schemas;
   std::vector<ChannelInfo> channels;
+  std::map<uint64_t, MetadataRecord> metadata_map;  // file offset -> record
+  std::vector<MetadataIndexInfo> metadata_indexes;  // from an intact summary
+  std::vector<MetadataRecord> metadata;
   std::string profile, library;
   RecoveryReport report;
   Stats summary_stats, scan_stats;
@@ -207,6 +230,7 @@ struct Reader::Impl {
     std::map<uint16_t, ChannelInfo> cm;
     Stats st;
     bool have_stats = false;
+    std::vector<MetadataIndexInfo> mis;
     while (!in.empty()) {
       uint8_t rop = 0;
       uint64_t rlen = 0;
@@ -250,6 +274,14 @@ struct Reader::Impl {
           st.per_channel[ch] = n;
         }
         have_stats = true;
+      } else if (rop == wire::kMetadataIndex) {
+        wire::In m(content);
+        MetadataIndexInfo mi;
+        if (!(m.u64(mi.offset) && m.u64(mi.length) && m.str(mi.name))) {
+          why = "malformed MetadataIndex record";
+          return false;
+        }
+        mis.push_back(std::move(mi));
       }
       // ChunkIndex and other summary records are not needed: chunks are found by the scan.
     }
@@ -259,6 +291,7 @@ struct Reader::Impl {
       summary_stats = std::move(st);
       have_summary_stats = true;
     }
+    metadata_indexes = std::move(mis);
     summary_start_out = summary_start;
     return true;
   }
@@ -481,6 +514,15 @@ struct Reader::Impl {
         case wire::kChunk:
           process_chunk(pos, content_pos, content);
           break;
+        case wire::kMetadata: {
+          MetadataRecord m;
+          if (parse_metadata(content, m)) {
+            metadata_map.try_emplace(pos, std::move(m));
+          } else {
+            note("malformed Metadata record at offset " + offset_str(pos));
+          }
+          break;
+        }
         case wire::kDataEnd: {
           wire::In in(content);
           uint32_t crc = 0;
@@ -498,7 +540,7 @@ struct Reader::Impl {
             mark_truncated(content_pos + len, "closing magic");
           return;
         default:
-          break;  // MessageIndex, Attachment, Metadata, unknown: nothing to keep
+          break;  // MessageIndex, Attachment, unknown: nothing to keep
       }
       first = false;
       pos = content_pos + len;
@@ -567,7 +609,36 @@ struct Reader::Impl {
     for (auto& [id, s] : schema_map) schemas.push_back(s);
     channels.clear();
     for (auto& [id, c] : channel_map) channels.push_back(c);
+    if (report.summary_present) metadata_from_index();
+    metadata.clear();
+    for (auto& [off, m] : metadata_map) metadata.push_back(m);
     return Status::ok();
+  }
+
+  // Metadata records named by the summary's MetadataIndex that the scan did
+  // not reach (it stopped at damage before them).
+  void metadata_from_index() {
+    const auto b = bytes();
+    for (const MetadataIndexInfo& mi : metadata_indexes) {
+      if (metadata_map.count(mi.offset) != 0) continue;
+      const uint64_t size = b.size();
+      bool ok = mi.offset >= wire::kMagicSize && mi.offset <= size && mi.length >= wire::kRecordPrefix &&
+                mi.length <= size - mi.offset;
+      MetadataRecord m;
+      if (ok) {
+        wire::In h(b.subspan(mi.offset, wire::kRecordPrefix));
+        uint8_t op = 0;
+        uint64_t len = 0;
+        ok = h.u8(op) && h.u64(len) && op == wire::kMetadata && len == mi.length - wire::kRecordPrefix &&
+             parse_metadata(b.subspan(mi.offset + wire::kRecordPrefix, len), m);
+      }
+      if (ok) {
+        metadata_map.emplace(mi.offset, std::move(m));
+      } else {
+        note("MetadataIndex '" + mi.name + "' does not point at a Metadata record (offset " + offset_str(mi.offset) +
+             ")");
+      }
+    }
   }
 
   const Stats& stats() const { return have_summary_stats ? summary_stats : scan_stats; }
@@ -640,6 +711,7 @@ Status Reader::open_memory(std::span<const std::byte> bytes) {
 
 const std::vector<SchemaInfo>& Reader::schemas() const { return impl_->schemas; }
 const std::vector<ChannelInfo>& Reader::channels() const { return impl_->channels; }
+const std::vector<MetadataRecord>& Reader::metadata() const { return impl_->metadata; }
 const RecoveryReport& Reader::recovery() const { return impl_->report; }
 const std::string& Reader::profile() const { return impl_->profile; }
 const std::string& Reader::library() const { return impl_->library; }

@@ -71,6 +71,11 @@ void serialize_channel(wire::Out& o, const ChannelRec& c) {
   o.end_record(h);
 }
 
+struct MetadataIndexEntry {
+  uint64_t offset = 0, length = 0;  // length: the whole record, opcode and length prefix included
+  std::string name;
+};
+
 }  // namespace
 
 struct Writer::Impl {
@@ -95,6 +100,7 @@ struct Writer::Impl {
   bool chunk_has_messages = false;
 
   std::vector<ChunkIndexEntry> chunk_indexes;
+  std::vector<MetadataIndexEntry> metadata_indexes;
   uint64_t message_count = 0;
   uint64_t start_time = 0, end_time = 0;
 
@@ -257,7 +263,7 @@ struct Writer::Impl {
       o.u16(static_cast<uint16_t>(schemas.size()));
       o.u32(static_cast<uint32_t>(channels.size()));
       o.u32(0);  // attachments
-      o.u32(0);  // metadata
+      o.u32(static_cast<uint32_t>(metadata_indexes.size()));
       o.u32(static_cast<uint32_t>(chunk_indexes.size()));
       o.u64(message_count > 0 ? start_time : 0);
       o.u64(message_count > 0 ? end_time : 0);
@@ -291,6 +297,16 @@ struct Writer::Impl {
       o.end_record(h);
     }
     if (Status s = emit_group(wire::kChunkIndex, scratch); !s) return s;
+
+    scratch.clear();
+    for (const auto& mi : metadata_indexes) {
+      const auto h = o.begin_record(wire::kMetadataIndex);
+      o.u64(mi.offset);
+      o.u64(mi.length);
+      o.str(mi.name);
+      o.end_record(h);
+    }
+    if (Status s = emit_group(wire::kMetadataIndex, scratch); !s) return s;
 
     const uint64_t summary_offset_start = pos;
     scratch.clear();
@@ -457,6 +473,47 @@ Status Writer::write(uint16_t channel_id, uint32_t sequence, uint64_t log_time_n
     ++w.message_count;
     ++w.channel_counts[channel_id - 1u];
     if (w.opts.use_chunks && w.chunk.size() > w.opts.chunk_size_bytes) return w.flush_chunk();
+    return Status::ok();
+  } catch (const std::bad_alloc&) {
+    return Status(ErrorCode::kCapacity, "mcap: out of memory");
+  }
+}
+
+Status Writer::add_metadata(const std::string& name,
+                            const std::vector<std::pair<std::string, std::string>>& entries) {
+  if (!is_open()) return Status(ErrorCode::kInvalidArgument, "mcap: writer is not open");
+  Impl& w = *impl_;
+  if (!w.failed) return w.failed;
+  constexpr uint64_t kMax = std::numeric_limits<uint32_t>::max();
+  uint64_t map_bytes = 0;
+  for (const auto& [k, v] : entries) {
+    if (k.size() > kMax || v.size() > kMax)
+      return Status(ErrorCode::kInvalidArgument, "mcap: metadata entry larger than 4 GiB");
+    map_bytes += 8 + k.size() + v.size();
+  }
+  if (name.size() > kMax || map_bytes > kMax)
+    return Status(ErrorCode::kInvalidArgument, "mcap: metadata record larger than 4 GiB");
+  if (w.metadata_indexes.size() >= kMax) return Status(ErrorCode::kCapacity, "mcap: too many metadata records");
+  try {
+    // Metadata records live outside chunks: close the open one first.
+    if (Status s = w.flush_chunk(); !s) return s;
+    MetadataIndexEntry mi;
+    mi.offset = w.pos;
+    mi.name = name;
+    w.scratch.clear();
+    wire::Out o(w.scratch);
+    const auto h = o.begin_record(wire::kMetadata);
+    o.str(name);
+    const auto m = o.begin_u32_block();
+    for (const auto& [k, v] : entries) {
+      o.str(k);
+      o.str(v);
+    }
+    o.end_u32_block(m);
+    o.end_record(h);
+    mi.length = w.scratch.size();
+    if (Status s = w.emit(w.scratch); !s) return s;
+    w.metadata_indexes.push_back(std::move(mi));
     return Status::ok();
   } catch (const std::bad_alloc&) {
     return Status(ErrorCode::kCapacity, "mcap: out of memory");

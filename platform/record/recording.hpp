@@ -7,6 +7,7 @@
 #include <array>
 #include <cstdint>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "idl/topics.hpp"
@@ -26,6 +27,10 @@ class TopicWriter {
   template <typename T>
   Status write(msgs::Topic<T> topic, const T& msg) {
     return write(msgs::topic_info(topic.id), &msg);
+  }
+  // An MCAP Metadata record (e.g. run parameters); see mcap::Writer::add_metadata.
+  Status add_metadata(const std::string& name, const std::vector<std::pair<std::string, std::string>>& entries) {
+    return writer_.add_metadata(name, entries);
   }
   Status close();
   std::uint64_t messages_written() const { return written_; }

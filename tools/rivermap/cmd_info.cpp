@@ -12,8 +12,8 @@ namespace {
 constexpr const char* kInfoHelp = R"(usage: rivermap info FILE.mcap
 
 Prints each channel's topic, type, message count, mean rate and time span,
-and what was lost if the file is damaged. Exit 3 if FILE is missing or not
-an MCAP file.
+each metadata record with its key: value entries, and what was lost if the
+file is damaged. Exit 3 if FILE is missing or not an MCAP file.
 )";
 }  // namespace
 
@@ -77,6 +77,10 @@ int cmd_info(const std::vector<std::string>& args) {
     const double rate = s.count > 1 && ch_span > 0 ? static_cast<double>(s.count - 1) / ch_span : 0.0;
     std::printf("%-40s %-36s %10llu %10.2f %10.3f\n", ch.topic.c_str(), type.c_str(),
                 static_cast<unsigned long long>(s.count), rate, ch_span);
+  }
+  for (const mcap::MetadataRecord& md : reader.metadata()) {
+    std::printf("metadata:  %s\n", md.name.c_str());
+    for (const auto& [key, value] : md.entries) std::printf("  %s: %s\n", key.c_str(), value.c_str());
   }
   return kExitOk;
 }

@@ -14,6 +14,8 @@
 #include <random>
 #include <sstream>
 #include <string>
+#include <tuple>
+#include <utility>
 #include <vector>
 
 #include "platform/mcap/crc32.hpp"
@@ -706,6 +708,334 @@ TEST(Python, ReferenceReaderAgrees) {
     EXPECT_EQ(stream, 300) << out;
     EXPECT_EQ(topics.size(), 3u) << out;
     for (const char* t : kTopics) EXPECT_EQ(topics[t], 100) << t << "\n" << out;
+    ++checked;
+    std::remove(path.c_str());
+  }
+  std::remove(script.c_str());
+  EXPECT_GT(checked, 0);
+}
+
+// ---- Metadata records and the Metadata Index -------------------------------
+
+using Entries = std::vector<std::pair<std::string, std::string>>;
+
+const Entries kRunEntries = {{"robot", "rivermap-1"},
+                             {"empty", ""},
+                             {"place", "Z\u00fcrich \u2013 \u65e5\u672c \U0001F680"},
+                             {"", "empty key"}};
+const Entries kCalibEntries = {{"z", "3"}, {"a", "1"}, {"m", "2"}};
+
+// Messages, "run" metadata, more messages, "calibration" metadata, more
+// messages: both records sit in the middle of the data section.
+Written write_with_metadata(const std::string& path, const WriterOptions& opts) {
+  Written w;
+  Writer writer;
+  EXPECT_TRUE(writer.open(path, opts).is_ok());
+  auto s = writer.add_schema("S", "e", "d");
+  EXPECT_TRUE(s.is_ok());
+  auto c = writer.add_channel(*s, "/t", "raw");
+  EXPECT_TRUE(c.is_ok());
+  w.channel_ids = {*c};
+  auto put = [&](uint32_t from, uint32_t to) {
+    for (uint32_t i = from; i < to; ++i) {
+      Expected e{*c, i, 1000 + uint64_t{i}, 1000 + uint64_t{i}, payload(i, 80), i};
+      EXPECT_TRUE(writer.write(e.channel, e.sequence, e.log_time, e.publish_time, e.data).is_ok());
+      w.messages.push_back(std::move(e));
+    }
+  };
+  put(0, 50);
+  EXPECT_TRUE(writer.add_metadata("run", kRunEntries).is_ok());
+  put(50, 100);
+  EXPECT_TRUE(writer.add_metadata("calibration", kCalibEntries).is_ok());
+  put(100, 200);
+  EXPECT_TRUE(writer.close().is_ok());
+  return w;
+}
+
+void expect_both_metadata(const Reader& r) {
+  ASSERT_EQ(r.metadata().size(), 2u);
+  EXPECT_EQ(r.metadata()[0].name, "run");
+  EXPECT_EQ(r.metadata()[0].entries, kRunEntries);
+  EXPECT_EQ(r.metadata()[1].name, "calibration");
+  EXPECT_EQ(r.metadata()[1].entries, kCalibEntries);
+}
+
+class MetadataRecords : public ::testing::TestWithParam<RoundTripCase> {};
+
+TEST_P(MetadataRecords, RoundTripLayoutAndTruncation) {
+  const auto& pc = GetParam();
+  WriterOptions opts;
+  opts.compression = pc.compression;
+  opts.use_chunks = pc.chunks;
+  opts.chunk_size_bytes = 2000;
+  const std::string path = temp_path(std::string("meta_") + pc.name);
+  const Written w = write_with_metadata(path, opts);
+
+  Reader r;
+  ASSERT_TRUE(r.open(path).is_ok());
+  EXPECT_TRUE(r.recovery().summary_present);
+  EXPECT_EQ(r.recovery().detail, "");
+  expect_both_metadata(r);
+  expect_same(read_all(r), time_ordered(w.messages));
+
+  // Layout: both records at top level of the data section (never inside a
+  // chunk), a MetadataIndex for each in the summary, a 0x0D summary group and
+  // Statistics.metadata_count == 2.
+  const Bytes f = read_file(path);
+  std::vector<TopRecord> meta;
+  std::size_t data_end = 0;
+  for (const TopRecord& t : top_records(f)) {
+    if (t.op == 0x0C) meta.push_back(t);
+    if (t.op == 0x0F) data_end = t.start;
+  }
+  ASSERT_EQ(meta.size(), 2u);
+  ASSERT_GT(data_end, meta[1].end);
+  const std::size_t footer = f.size() - 8 - 29;
+  const std::size_t summary_start = le(f, footer + 9, 8);
+  const std::size_t summary_offset_start = le(f, footer + 17, 8);
+  std::vector<std::pair<std::size_t, std::size_t>> indexes;  // (offset, length)
+  std::vector<std::string> index_names;
+  std::size_t group_start = 0, group_length = 0;
+  uint64_t stats_metadata = 99;
+  for (std::size_t p = summary_start; p < footer; p += 9 + le(f, p + 1, 8)) {
+    const int op = static_cast<int>(f[p]);
+    if (op == 0x0D) {
+      ASSERT_LT(p, summary_offset_start);
+      indexes.emplace_back(le(f, p + 9, 8), le(f, p + 17, 8));
+      const std::size_t n = le(f, p + 25, 4);
+      index_names.emplace_back(reinterpret_cast<const char*>(f.data() + p + 29), n);
+    } else if (op == 0x0B) {
+      stats_metadata = le(f, p + 9 + 8 + 2 + 4 + 4, 4);
+    } else if (op == 0x0E && static_cast<int>(f[p + 9]) == 0x0D) {
+      group_start = le(f, p + 10, 8);
+      group_length = le(f, p + 18, 8);
+    }
+  }
+  ASSERT_EQ(indexes.size(), 2u);
+  EXPECT_EQ(indexes[0], (std::pair<std::size_t, std::size_t>{meta[0].start, meta[0].end - meta[0].start}));
+  EXPECT_EQ(indexes[1], (std::pair<std::size_t, std::size_t>{meta[1].start, meta[1].end - meta[1].start}));
+  EXPECT_EQ(index_names, (std::vector<std::string>{"run", "calibration"}));
+  EXPECT_EQ(stats_metadata, 2u);
+  ASSERT_GT(group_length, 0u);
+  EXPECT_EQ(static_cast<int>(f[group_start]), 0x0D);
+  EXPECT_EQ(group_length, 2 * (9 + 8 + 8 + 4) + 3 + 11);  // "run" and "calibration"
+
+  // Truncation in the middle of the data section after both records: both survive.
+  const std::size_t after = (meta[1].end + data_end) / 2;
+  {
+    Reader t;
+    ASSERT_TRUE(t.open_memory(std::span(f).subspan(0, after)).is_ok());
+    EXPECT_TRUE(t.recovery().truncated);
+    EXPECT_FALSE(t.recovery().summary_present);
+    expect_both_metadata(t);
+    EXPECT_GE(t.readable_message_count(), 100u);
+  }
+  // Cut right after the second record, between them, and inside each.
+  const std::vector<std::pair<std::size_t, std::size_t>> cuts = {
+      {meta[1].end, 2}, {meta[1].end - 1, 1}, {meta[1].start + 4, 1}, {(meta[0].end + meta[1].start) / 2, 1},
+      {meta[0].end, 1}, {meta[0].start + 20, 0}, {meta[0].start, 0}};
+  for (const auto& [at, n] : cuts) {
+    SCOPED_TRACE("cut at " + std::to_string(at));
+    Reader t;
+    ASSERT_TRUE(t.open_memory(std::span(f).subspan(0, at)).is_ok());
+    EXPECT_TRUE(t.recovery().truncated);
+    ASSERT_EQ(t.metadata().size(), n);
+    if (n >= 1) {
+      EXPECT_EQ(t.metadata()[0].entries, kRunEntries);
+    }
+  }
+  // Through the file path, and a full summary-less read of a file cut mid-summary.
+  const std::string cut_path = temp_path(std::string("meta_cut_") + pc.name);
+  write_bytes(cut_path, std::span(f).subspan(0, summary_start + 10));
+  Reader t;
+  ASSERT_TRUE(t.open(cut_path).is_ok());
+  EXPECT_FALSE(t.recovery().summary_present);
+  expect_both_metadata(t);
+  EXPECT_EQ(read_all(t).size(), 200u);
+  std::remove(cut_path.c_str());
+  std::remove(path.c_str());
+}
+
+INSTANTIATE_TEST_SUITE_P(Compressions, MetadataRecords,
+                         ::testing::Values(RoundTripCase{"none", Compression::kNone, true},
+                                           RoundTripCase{"zstd", Compression::kZstd, true},
+                                           RoundTripCase{"lz4", Compression::kLz4, true},
+                                           RoundTripCase{"unchunked", Compression::kZstd, false}),
+                         [](const auto& info) { return std::string(info.param.name); });
+
+TEST(MetadataRecords, EmptyRecordAndOpenChunkClosedFirst) {
+  const std::string path = temp_path("meta_empty");
+  WriterOptions opts;
+  opts.compression = Compression::kNone;
+  Writer w;
+  ASSERT_TRUE(w.open(path, opts).is_ok());
+  auto c = w.add_channel(0, "/t", "raw");
+  ASSERT_TRUE(c.is_ok());
+  ASSERT_TRUE(w.write(*c, 0, 5, 5, payload(0, 10)).is_ok());
+  ASSERT_TRUE(w.add_metadata("", {}).is_ok());  // closes the chunk holding message 0
+  ASSERT_TRUE(w.write(*c, 1, 6, 6, payload(1, 10)).is_ok());
+  ASSERT_TRUE(w.close().is_ok());
+  EXPECT_EQ(w.add_metadata("x", {}).code(), ErrorCode::kInvalidArgument);  // closed
+
+  const Bytes f = read_file(path);
+  std::vector<int> ops;
+  for (const TopRecord& t : top_records(f))
+    if (t.op == 0x06 || t.op == 0x0C) ops.push_back(t.op);
+  EXPECT_EQ(ops, (std::vector<int>{0x06, 0x0C, 0x06}));
+  Reader r;
+  ASSERT_TRUE(r.open(path).is_ok());
+  ASSERT_EQ(r.metadata().size(), 1u);
+  EXPECT_EQ(r.metadata()[0].name, "");
+  EXPECT_TRUE(r.metadata()[0].entries.empty());
+  EXPECT_EQ(read_all(r).size(), 2u);
+  std::remove(path.c_str());
+}
+
+TEST(MetadataRecords, MalformedLengthsAreBoundsChecked) {
+  WriterOptions opts;
+  opts.compression = Compression::kZstd;
+  opts.chunk_size_bytes = 2000;
+  const std::string path = temp_path("meta_bad");
+  const Written w = write_with_metadata(path, opts);
+  const Bytes original = read_file(path);
+  std::vector<TopRecord> meta;
+  for (const TopRecord& t : top_records(original))
+    if (t.op == 0x0C) meta.push_back(t);
+  ASSERT_EQ(meta.size(), 2u);
+  auto put_le = [](Bytes& b, std::size_t at, uint64_t v, int n) {
+    for (int i = 0; i < n; ++i) b[at + static_cast<std::size_t>(i)] = std::byte(static_cast<uint8_t>(v >> (8 * i)));
+  };
+  const std::size_t name_len_at = meta[0].start + 9;
+  const std::size_t map_len_at = name_len_at + 4 + 3;  // after "run"
+
+  // Map length beyond the record: that record is dropped (and noted), the rest is intact.
+  for (uint64_t bad : {uint64_t{0xFFFFFFFF}, uint64_t{meta[0].end - map_len_at - 3}, uint64_t{1}}) {
+    SCOPED_TRACE("map length " + std::to_string(bad));
+    Bytes f = original;
+    put_le(f, map_len_at, bad, 4);
+    Reader r;
+    ASSERT_TRUE(r.open_memory(f).is_ok());
+    EXPECT_TRUE(r.recovery().summary_present);
+    EXPECT_NE(r.recovery().detail.find("malformed Metadata record"), std::string::npos) << r.recovery().detail;
+    ASSERT_EQ(r.metadata().size(), 1u);
+    EXPECT_EQ(r.metadata()[0].name, "calibration");
+    expect_same(read_all(r), time_ordered(w.messages));
+  }
+  // Name length beyond the record.
+  {
+    Bytes f = original;
+    put_le(f, name_len_at, 0x7FFFFFFF, 4);
+    Reader r;
+    ASSERT_TRUE(r.open_memory(f).is_ok());
+    ASSERT_EQ(r.metadata().size(), 1u);
+    EXPECT_EQ(r.metadata()[0].name, "calibration");
+  }
+  // A record length overrunning everything stops the scan there; the intact
+  // summary's MetadataIndex still finds the second record, and rejects the
+  // first (its length no longer matches).
+  {
+    Bytes f = original;
+    put_le(f, meta[0].start + 1, uint64_t{1} << 62, 8);
+    Reader r;
+    ASSERT_TRUE(r.open_memory(f).is_ok());
+    EXPECT_TRUE(r.recovery().summary_present);
+    EXPECT_NE(r.recovery().detail.find("MetadataIndex 'run'"), std::string::npos) << r.recovery().detail;
+    ASSERT_EQ(r.metadata().size(), 1u);
+    EXPECT_EQ(r.metadata()[0].name, "calibration");
+    EXPECT_EQ(r.metadata()[0].entries, kCalibEntries);
+  }
+  // Same damage in a truncated file (no summary): only what precedes it.
+  {
+    Bytes f = original;
+    put_le(f, meta[1].start + 1, uint64_t{1} << 40, 8);
+    f.resize(f.size() - 30);
+    Reader r;
+    ASSERT_TRUE(r.open_memory(f).is_ok());
+    EXPECT_TRUE(r.recovery().truncated);
+    ASSERT_EQ(r.metadata().size(), 1u);
+    EXPECT_EQ(r.metadata()[0].name, "run");
+  }
+  // Random mutations around the metadata records never crash.
+  std::mt19937 rng(99);
+  for (int iter = 0; iter < 400; ++iter) {
+    Bytes f = original;
+    const std::size_t lo = meta[0].start, hi = meta[1].end;
+    for (int i = 0; i < 1 + static_cast<int>(rng() % 4); ++i)
+      f[lo + rng() % (hi - lo)] = std::byte(static_cast<uint8_t>(rng()));
+    if (iter % 4 == 0) f.resize(lo + rng() % (f.size() - lo));
+    Reader r;
+    if (!r.open_memory(f).is_ok()) continue;
+    std::size_t entries = 0;
+    for (const MetadataRecord& md : r.metadata()) entries += md.entries.size();
+    (void)entries;
+    MessageView m;
+    uint64_t n = 0;
+    while (r.next(m)) ++n;
+    EXPECT_EQ(n, r.readable_message_count());
+  }
+  std::remove(path.c_str());
+}
+
+TEST(Python, ReferenceReaderReadsMetadata) {
+  if (!python_has("mcap")) GTEST_SKIP() << "python3 module 'mcap' not installed (pip install mcap)";
+  const std::string script = temp_path("check_meta") + ".py";
+  {
+    std::ofstream s(script);
+    s << "import sys\n"
+         "from mcap.reader import make_reader\n"
+         "from mcap.stream_reader import StreamReader\n"
+         "from mcap.records import Metadata, Message\n"
+         "def show(tag, m):\n"
+         "    print(tag, m.name.encode().hex(), len(m.metadata))\n"
+         "    for k, v in m.metadata.items():\n"
+         "        print('kv', k.encode().hex() or '-', v.encode().hex() or '-')\n"
+         "with open(sys.argv[1], 'rb') as f:\n"
+         "    reader = make_reader(f, validate_crcs=True)\n"
+         "    n = sum(1 for _ in reader.iter_messages())\n"
+         "    summary = reader.get_summary()\n"
+         "    print('stats', summary.statistics.message_count, summary.statistics.metadata_count,\n"
+         "          len(summary.metadata_indexes), n)\n"
+         "    for m in reader.iter_metadata():\n"
+         "        show('meta', m)\n"
+         "stream = StreamReader(sys.argv[1], validate_crcs=True)\n"
+         "for r in stream.records:\n"
+         "    if isinstance(r, Metadata):\n"
+         "        show('stream', r)\n";
+  }
+  auto hex = [](const std::string& v) {
+    static const char* d = "0123456789abcdef";
+    std::string out;
+    for (unsigned char ch : v) {
+      out += d[ch >> 4];
+      out += d[ch & 15];
+    }
+    return out.empty() ? std::string("-") : out;
+  };
+  auto expected_lines = [&](const std::string& tag) {
+    std::string out;
+    for (const auto& [name, entries] : {std::pair{std::string("run"), kRunEntries},
+                                        std::pair{std::string("calibration"), kCalibEntries}}) {
+      out += tag + " " + (name.empty() ? std::string() : hex(name)) + " " + std::to_string(entries.size()) + "\n";
+      for (const auto& [k, v] : entries) out += "kv " + hex(k) + " " + hex(v) + "\n";
+    }
+    return out;
+  };
+  int checked = 0;
+  for (const auto& [c, chunks, module] : {std::tuple{Compression::kNone, true, "mcap"},
+                                          std::tuple{Compression::kZstd, true, "zstandard"},
+                                          std::tuple{Compression::kNone, false, "mcap"}}) {
+    if (!python_has(module)) continue;
+    WriterOptions opts;
+    opts.compression = c;
+    opts.use_chunks = chunks;
+    opts.chunk_size_bytes = 2000;
+    const std::string path = temp_path("py_meta");
+    (void)write_with_metadata(path, opts);
+    const std::string out = run("python3 " + script + " " + path + " 2>&1");
+    EXPECT_NE(out.find("stats 200 2 2 200\n"), std::string::npos) << out;
+    EXPECT_NE(out.find(expected_lines("meta")), std::string::npos) << out;
+    EXPECT_NE(out.find(expected_lines("stream")), std::string::npos) << out;
+    EXPECT_EQ(out.find("EXIT"), std::string::npos) << out;
     ++checked;
     std::remove(path.c_str());
   }
