@@ -12,3 +12,13 @@ rivermap_test(cli_test SOURCES cli/cli_test.cpp DEPS rivermap_core
 target_compile_definitions(cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
                                             RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}")
 add_dependencies(cli_test rivermap)
+
+# `rivermap safe-velocity` against the detection-confidence library (no fixture).
+rivermap_test(safe_velocity_cli_test SOURCES cli/safe_velocity_cli_test.cpp DEPS rivermap_detection_confidence)
+target_compile_definitions(safe_velocity_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>")
+add_dependencies(safe_velocity_cli_test rivermap)
+
+# `rivermap eval` on a hand-made recording and run directory (no fixture).
+rivermap_test(eval_cli_test SOURCES cli/eval_cli_test.cpp DEPS rivermap_record PROPERTIES TIMEOUT 120)
+target_compile_definitions(eval_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>")
+add_dependencies(eval_cli_test rivermap)

@@ -1,3 +1,4 @@
 add_subdirectory(sim)
+add_subdirectory(eval)
 add_subdirectory(rivermap)
 add_subdirectory(bench)

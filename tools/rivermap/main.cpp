@@ -19,6 +19,10 @@ commands:
         record live DDS topics
   sim --mission {smoke|river2km} [--seed N] [--duration S] --out FILE.mcap
         generate a river mission with ground truth
+  safe-velocity [--lengths L] [--ranges R] [--confidence P] ... [--csv] [--png FILE]
+        the laser detection model's maximum safe velocities (paper Fig. 8)
+  eval RUN_DIR [--json] [--input FILE.mcap]
+        grade a run's outputs against the ground truth of its recording
 
 `rivermap <command> --help` describes each command.
 exit codes: 0 ok, 1 job failed, 2 usage, 3 bad input file, 4 bad config
@@ -38,6 +42,8 @@ int main(int argc, char** argv) {
   if (command == "info") return rivermap::cli::cmd_info(args);
   if (command == "record") return rivermap::cli::cmd_record(args);
   if (command == "sim") return rivermap::cli::cmd_sim(args);
+  if (command == "safe-velocity") return rivermap::cli::cmd_safe_velocity(args);
+  if (command == "eval") return rivermap::cli::cmd_eval(args);
   std::fprintf(stderr, "rivermap: unknown command '%s'\n%s", command.c_str(), kUsage);
   return rivermap::cli::kExitUsage;
 }
