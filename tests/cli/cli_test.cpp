@@ -98,6 +98,11 @@ TEST(Cli, InfoShowsEverySensorAtItsRate) {
   EXPECT_NE(info_line(info.out, "rt/gt/pose").find(" 200.00 "), std::string::npos) << info.out;
   EXPECT_FALSE(info_line(info.out, "rt/sensors/sync_pulse").empty()) << info.out;
   EXPECT_FALSE(info_line(info.out, "rt/gt/laser_mount").empty()) << info.out;
+  // The camera renders at the simulator's default 5 Hz trigger, and says so.
+  EXPECT_NE(info_line(info.out, "rt/sensors/stereo/image").find(" 5.00 "), std::string::npos) << info.out;
+  EXPECT_NE(info_line(info.out, "rt/gt/river_mask").find(" 5.00 "), std::string::npos) << info.out;
+  EXPECT_FALSE(info_line(info.out, "rt/sensors/stereo/left/camera_info").empty()) << info.out;
+  EXPECT_FALSE(info_line(info.out, "rt/gt/canopy_grid").empty()) << info.out;
 }
 
 TEST(Cli, MissingFileIsAnInputErrorNamingTheFile) {

@@ -125,9 +125,46 @@ struct Truth {
   std::optional<std::vector<eval::Obstacle>> obstacles;
   std::optional<std::vector<eval::Station>> stations;
   std::optional<eval::CanopyGrid> canopy;
-  std::vector<eval::MaskFrame> masks;
+  // Masks run-length coded (a 1024x768 mask is a few kB this way, 786 kB
+  // raw): a long mission has thousands of them.
+  struct CompactMask {
+    eval::MaskFrame header;          // everything but the pixels
+    std::vector<std::uint32_t> runs;  // alternating run lengths, starting with a run of 0s
+  };
+  std::vector<CompactMask> masks;
   std::uint64_t messages = 0;
 };
+
+Truth::CompactMask compact(const msg::GtRiverMask& m) {
+  Truth::CompactMask c;
+  c.header = {m.timestamp_sample(), static_cast<std::int32_t>(m.camera_frame()), m.width_px(), m.height_px(),
+              m.horizon_row_px(),   m.horizon_slope(),                           {}};
+  std::uint8_t value = 0;
+  std::uint32_t run = 0;
+  for (const std::uint8_t px : m.mask()) {
+    const std::uint8_t v = px != 0 ? 1 : 0;
+    if (v != value) {
+      c.runs.push_back(run);
+      value = v;
+      run = 0;
+    }
+    ++run;
+  }
+  c.runs.push_back(run);
+  return c;
+}
+
+void expand(const Truth::CompactMask& c, eval::MaskFrame& out) {
+  std::vector<std::uint8_t> pixels = std::move(out.mask);  // reuse the capacity
+  pixels.clear();
+  std::uint8_t value = 0;
+  for (const std::uint32_t run : c.runs) {
+    pixels.insert(pixels.end(), run, value);
+    value ^= 1u;
+  }
+  out = c.header;
+  out.mask = std::move(pixels);
+}
 
 Status read_truth(const std::string& path, Truth& t) {
   record::McapInput in;
@@ -165,8 +202,7 @@ Status read_truth(const std::string& path, Truth& t) {
       t.stations = std::move(list);
     } else if (item.topic == msgs::TopicId::gt_river_mask) {
       if (Status st = decode(&mask); !st) return st;
-      t.masks.push_back({mask.timestamp_sample(), static_cast<std::int32_t>(mask.camera_frame()), mask.width_px(),
-                         mask.height_px(), mask.horizon_row_px(), mask.horizon_slope(), mask.mask()});
+      t.masks.push_back(compact(mask));
     } else if (item.topic == msgs::TopicId::gt_canopy_grid) {
       if (Status st = decode(&canopy); !st) return st;
       t.canopy = eval::CanopyGrid{canopy.origin_east_m(), canopy.origin_north_m(), canopy.resolution_m(),
@@ -254,8 +290,9 @@ int cmd_eval(const std::vector<std::string>& args) {
   if (truth.obstacles && !truth.pose.empty()) {
     detector.emplace(*truth.obstacles, truth.pose, o.thin_range_m, o.detect_tolerance_m);
   }
-  std::map<std::pair<std::uint64_t, std::int32_t>, const eval::MaskFrame*> mask_of;
-  for (const eval::MaskFrame& m : truth.masks) mask_of[{m.t_ns, m.camera_frame}] = &m;
+  std::map<std::pair<std::uint64_t, std::int32_t>, const Truth::CompactMask*> mask_of;
+  for (const Truth::CompactMask& m : truth.masks) mask_of[{m.header.t_ns, m.header.camera_frame}] = &m;
+  eval::MaskFrame mask_frame;
   std::vector<eval::PoseSample> est;
   std::vector<eval::LimitSample> limits;
   eval::LatestTiles tiles;
@@ -297,7 +334,8 @@ int cmd_eval(const std::vector<std::string>& args) {
         frame.width_px = prob.width_px();
         frame.height_px = prob.height_px();
         frame.probability.assign(prob.probability().begin(), prob.probability().end());
-        static_cast<void>(seg.add(*it->second, frame));  // a size mismatch is not a match
+        expand(*it->second, mask_frame);
+        static_cast<void>(seg.add(mask_frame, frame));  // a size mismatch is not a match
       } else if (item.topic == msgs::TopicId::river_map_tile) {
         tiles.add({tile.timestamp_sample(), tile.tile_east(), tile.tile_north(), tile.resolution_m(), tile.size_cells(),
                    tile.log_odds_scale(), tile.origin_east_m(), tile.origin_north_m(), tile.cells()});

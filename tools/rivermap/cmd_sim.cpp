@@ -11,7 +11,8 @@
 namespace rivermap::cli {
 
 namespace {
-constexpr const char* kSimHelp = R"(usage: rivermap sim --mission {smoke|river2km} [--seed N] [--duration S] [--gps-rate HZ] --out FILE.mcap
+constexpr const char* kSimHelp = R"(usage: rivermap sim --mission {smoke|river2km} [--seed N] [--duration S] [--gps-rate HZ]
+                    [--camera-rate HZ] [--render-threads N] --out FILE.mcap
 
 Generates a mission in the procedural river world: every raw sensor topic at
 its rate, as the drivers publish it, and the ground truth on rt/gt/*.
@@ -21,7 +22,10 @@ options:
   --seed N        world and noise seed (default 1); the same seed, the same file
   --duration S    stop the mission after S seconds
   --gps-rate HZ   GPS fix rate, 0.2 to 4 (default 2)
-Not yet simulated: the stereo camera images, river masks, canopy height grid.
+  --camera-rate HZ  stereo trigger rate, 0.5 to 15 (default 5: the Bumblebee2
+                  runs at 15 Hz, but rendering every frame takes about 3x as
+                  long and 3x the disk; 15 renders the sensor's full rate)
+  --render-threads N  threads that render each view, 1 to 64 (default 2)
 )";
 
 bool parse_number(const std::string& s, double& out) {
@@ -62,6 +66,14 @@ int cmd_sim(const std::vector<std::string>& args) {
     } else if (a == "--gps-rate" && has_value && parse_number(args[i + 1], v) && v >= 0.2 && v <= 4.0) {
       opts.gps_rate_hz = v;
       ++i;
+    } else if (a == "--camera-rate" && has_value && parse_number(args[i + 1], v) && v >= 0.5 &&
+               v <= sim::kCameraMaxRate_hz) {
+      opts.camera_rate_hz = v;
+      ++i;
+    } else if (a == "--render-threads" && has_value && parse_number(args[i + 1], v) && v >= 1 && v <= 64 &&
+               v == static_cast<double>(static_cast<int>(v))) {
+      opts.render_threads = static_cast<int>(v);
+      ++i;
     } else if (a == "--out" && has_value) {
       out = args[++i];
     } else {
@@ -87,6 +99,8 @@ int cmd_sim(const std::vector<std::string>& args) {
               static_cast<unsigned long long>(rep.imu), static_cast<unsigned long long>(rep.encoder),
               static_cast<unsigned long long>(rep.altimeter), static_cast<unsigned long long>(rep.sync),
               static_cast<unsigned long long>(rep.gt_pose));
+  std::printf("camera:    %llu stereo pairs at %.2f Hz (the sensor's full rate is %.0f Hz), with river masks\n",
+              static_cast<unsigned long long>(rep.camera_frames), rep.camera_rate_hz, sim::kCameraMaxRate_hz);
   std::printf("gps:       %llu fixes, %llu without a fix (canopy, bridge)\n", static_cast<unsigned long long>(rep.gps),
               static_cast<unsigned long long>(rep.gps_denied));
   std::printf("generated: %s in %.1f s (%.2f x real time)\n", out.c_str(), wall, rep.mission_s / wall);
@@ -95,6 +109,7 @@ int cmd_sim(const std::vector<std::string>& args) {
                 secs > 0 ? rep.mission_s / secs : 0.0);
   };
   rate("laser", rep.laser_s, rep.laser_scans);
+  rate("camera", rep.camera_s, rep.camera_frames);
   rate("imu", rep.imu_s, rep.imu);
   rate("gps", rep.gps_s, rep.gps);
   rate("altimeter", rep.altimeter_s, rep.altimeter);

@@ -1,12 +1,17 @@
 #include "tools/sim/sim.hpp"
 
 #include <chrono>
+#include <cstdio>
+#include <string>
 #include <cmath>
 #include <limits>
 #include <numbers>
 
 #include "platform/clock/clock.hpp"
 #include "platform/record/recording.hpp"
+#include "tools/sim/camera_model.hpp"
+#include "tools/sim/camera_render.hpp"
+#include "tools/sim/canopy_grid.hpp"
 #include "tools/sim/laser_model.hpp"
 #include "tools/sim/rng.hpp"
 #include "tools/sim/trajectory.hpp"
@@ -34,7 +39,9 @@ constexpr TimeNs kTick_ns = 5 * kNsPerMs;       // 200 Hz ground truth
 constexpr int kImuDivider = 2;                  // 100 Hz
 constexpr int kLaserDivider = 5;                // 40 Hz
 constexpr int kAltimeterDivider = 10;           // 20 Hz
-constexpr double kCameraRate_hz = 15.0;
+// Stereo camera: the frame reaches the host this long after mid-exposure
+// (readout plus 2 x 786 kB over IEEE 1394b at 400 Mbit/s).
+constexpr TimeNs kCameraLatency_ns = 40 * kNsPerMs;
 constexpr double kGravity = 9.80665;
 // Hokuyo UTM-30LX
 constexpr std::size_t kSteps = msg::LASER_SCAN_MAX_STEPS;
@@ -80,6 +87,31 @@ void put_quat(const Eigen::Quaterniond& q, std::array<double, 4>& out) {
   out = {q.w(), q.x(), q.y(), q.z()};
 }
 
+void fill_camera_info(const StereoRig& rig, bool right, msg::CameraInfo& m) {
+  const PinholeCamera& c = rig.cam;
+  m.timestamp_sample(kStart_ns);
+  m.timestamp(kStart_ns);
+  m.camera_frame(right ? msg::FRAME_CAMERA_RIGHT : msg::FRAME_CAMERA_LEFT);
+  m.width_px(static_cast<std::uint16_t>(c.width_px));
+  m.height_px(static_cast<std::uint16_t>(c.height_px));
+  m.distortion_model(msg::DISTORTION_NONE);  // rendered as an ideal, rectified pair
+  m.k({c.fx_px, 0, c.cx_px, 0, c.fy_px, c.cy_px, 0, 0, 1});
+  m.d().fill(0.0);
+  m.r({1, 0, 0, 0, 1, 0, 0, 0, 1});
+  m.p({c.fx_px, 0, c.cx_px, right ? -c.fx_px * rig.baseline_m : 0.0, 0, c.fy_px, c.cy_px, 0, 0, 0, 1, 0});
+  const Vec3 t = right ? rig.t_body_right_m() : rig.t_body_left_m;
+  m.t_body_camera_m({t.x(), t.y(), t.z()});
+  put_quat(rig.q_body_cam, m.q_body_camera());
+}
+
+void init_plane(const PinholeCamera& c, msg::ImagePlane& p) {
+  p.width_px(static_cast<std::uint16_t>(c.width_px));
+  p.height_px(static_cast<std::uint16_t>(c.height_px));
+  p.encoding(msg::PIXEL_ENCODING_BAYER_RGGB8);
+  p.stride_bytes(static_cast<std::uint32_t>(c.width_px));
+  p.data().resize(static_cast<std::size_t>(c.width_px) * static_cast<std::size_t>(c.height_px));
+}
+
 Vec3 random_unit(Rng& rng) {
   Vec3 v(rng.gauss(1), rng.gauss(1), rng.gauss(1));
   return v.normalized();
@@ -101,6 +133,27 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
 
   record::TopicWriter w;
   if (Status st = w.open(out_path, mcap::WriterOptions{.compression = mcap::Compression::kZstd}); !st) return st;
+  const double camera_rate_hz = options.camera_rate_hz > 0 ? options.camera_rate_hz : kDefaultCameraRate_hz;
+  if (!(camera_rate_hz <= kCameraMaxRate_hz)) {
+    return Status(ErrorCode::kInvalidArgument, "camera rate above the sensor's 15 Hz");
+  }
+  {
+    char rate[64];
+    std::snprintf(rate, sizeof rate, "%.3g", camera_rate_hz);
+    const std::string camera_note =
+        camera_rate_hz < kCameraMaxRate_hz
+            ? std::string("stereo camera rendered at ") + rate +
+                  " Hz, below the Bumblebee2's 15 Hz (rivermap sim --camera-rate 15 renders the full rate)"
+            : std::string("stereo camera at the sensor's full 15 Hz");
+    if (Status st = w.add_metadata("rivermap.sim", {{"mission", river2km ? "river2km" : "smoke"},
+                                                    {"seed", std::to_string(options.seed)},
+                                                    {"camera_rate_hz", rate},
+                                                    {"camera_sensor_rate_hz", "15"},
+                                                    {"camera", camera_note}});
+        !st) {
+      return st;
+    }
+  }
 
   // Ground truth known at the start.
   {
@@ -145,7 +198,35 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
       x += 1.0 / std::sqrt(1.0 + world.centerline_dy(x) * world.centerline_dy(x));
     }
     if (Status st = w.write(msgs::topics::gt_river_centerline, cl); !st) return st;
+    msg::GtCanopyGrid grid;
+    if (Status st = make_canopy_grid(world, kCanopyGridResolution_m, grid); !st) return st;
+    grid.timestamp_sample(kStart_ns);
+    grid.timestamp(kStart_ns);
+    if (Status st = w.write(msgs::topics::gt_canopy_grid, grid); !st) return st;
   }
+  const StereoRig rig = default_stereo_rig();
+  {
+    msg::CameraInfo info;
+    fill_camera_info(rig, false, info);
+    if (Status st = w.write(msgs::topics::camera_info_left, info); !st) return st;
+    fill_camera_info(rig, true, info);
+    if (Status st = w.write(msgs::topics::camera_info_right, info); !st) return st;
+  }
+  rep.camera_rate_hz = camera_rate_hz;
+  CameraRenderParams render_params = camera_render_params(options.seed);
+  render_params.exposure_max_us = rig.exposure_max_us;
+  CameraRenderer renderer(world, rig.cam, render_params, std::max(1, options.render_threads));
+  msg::StereoImage stereo;
+  init_plane(rig.cam, stereo.left());
+  init_plane(rig.cam, stereo.right());
+  msg::GtRiverMask mask;
+  mask.camera_frame(msg::FRAME_CAMERA_LEFT);
+  mask.width_px(static_cast<std::uint16_t>(rig.cam.width_px));
+  mask.height_px(static_cast<std::uint16_t>(rig.cam.height_px));
+  mask.mask().resize(stereo.left().data().size());
+  Exposure exposure{.exposure_us = 0.25 * rig.exposure_max_us, .gain_db = 0.0};
+  bool camera_pending = false;  // a rendered pair waits for its publish time
+  std::uint32_t camera_seq = 0;
 
   double duration = traj.duration_s();
   if (options.duration_limit_s > 0) duration = std::min(duration, options.duration_limit_s);
@@ -237,15 +318,63 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
       ++rep.imu;
     }
 
+    // A pair is written once the loop reaches its publish time, so that the
+    // file stays in publish order.
+    if (st && camera_pending && static_cast<TimeNs>(stereo.timestamp()) <= to_ns(t)) {
+      Timed timed(rep.camera_s);
+      st = w.write(msgs::topics::stereo_image, stereo);
+      if (st) st = w.write(msgs::topics::gt_river_mask, mask);
+      camera_pending = false;
+      ++rep.camera_frames;
+    }
     while (st && next_camera_s <= t) {
-      Timed timed(rep.sync_s);
-      sync.timestamp_sample(to_ns(next_camera_s) + kCameraSyncOffset_ns);
-      sync.timestamp(to_ns(next_camera_s) + kCameraSyncOffset_ns + kImuLatency_ns);
-      sync.source(msg::SYNC_SOURCE_CAMERA);
-      sync.pulse_seq(camera_pulse++);
-      st = w.write(msgs::topics::sync_pulse, sync);
-      ++rep.sync;
-      next_camera_s = camera_pulse / kCameraRate_hz;
+      {
+        Timed timed(rep.sync_s);
+        sync.timestamp_sample(to_ns(next_camera_s) + kCameraSyncOffset_ns);
+        sync.timestamp(to_ns(next_camera_s) + kCameraSyncOffset_ns + kImuLatency_ns);
+        sync.source(msg::SYNC_SOURCE_CAMERA);
+        sync.pulse_seq(camera_pulse);
+        st = w.write(msgs::topics::sync_pulse, sync);
+        ++rep.sync;
+      }
+      if (st) {
+        // Global shutter: both views at the trigger time (mid-exposure).
+        Timed timed(rep.camera_s);
+        const double tc = next_camera_s;
+        Vec3 p;
+        Eigen::Quaterniond q;
+        traj.pose(tc, p, q);
+        const Eigen::Isometry3d left = camera_in_world(p, q, rig, false);
+        const Eigen::Isometry3d right = camera_in_world(p, q, rig, true);
+        const std::uint64_t key = (options.seed << 32) ^ (static_cast<std::uint64_t>(camera_pulse) << 1);
+        renderer.render(left, tc, exposure, key, stereo.left().data(), mask.mask());
+        stereo.left().exposure_us(static_cast<float>(exposure.exposure_us));
+        stereo.left().gain_db(static_cast<float>(exposure.gain_db));
+        renderer.render(right, tc, exposure, key | 1u, stereo.right().data(), {});
+        stereo.right().exposure_us(static_cast<float>(exposure.exposure_us));
+        stereo.right().gain_db(static_cast<float>(exposure.gain_db));
+        exposure = renderer.next_exposure(exposure);
+        stereo.timestamp_sample(to_ns(tc));
+        stereo.timestamp(to_ns(tc) + kCameraLatency_ns);
+        stereo.frame_seq(camera_seq);
+        mask.timestamp_sample(stereo.timestamp_sample());
+        mask.timestamp(stereo.timestamp());
+        mask.frame_seq(stereo.frame_seq());
+        Eigen::Vector3d line;
+        const Eigen::Quaterniond q_world_cam(left.linear());
+        const double centre_u = 0.5 * (rig.cam.width_px - 1);
+        if (horizon_line(rig.cam, q_world_cam, line)) {
+          mask.horizon_row_px(static_cast<float>(horizon_row_at(line, centre_u)));
+          mask.horizon_slope(static_cast<float>(-line.x() / line.y()));
+        } else {
+          mask.horizon_row_px(NAN);
+          mask.horizon_slope(NAN);
+        }
+        camera_pending = true;
+        ++camera_seq;
+      }
+      ++camera_pulse;
+      next_camera_s = camera_pulse / camera_rate_hz;
     }
 
     if (st && k % kLaserDivider == 0) {

@@ -19,12 +19,18 @@
 //                    random walk, no fix under closed canopy and near the
 //                    bridge (fix type NONE, NaN position).
 //   altimeter        20 Hz height above the water, sigma 2 cm.
-//   sync pulses      laser 40 Hz and camera 15 Hz, stamped by the
+//   stereo camera    Bumblebee2 class (camera_model.hpp): 1024x768 Bayer
+//                    RGGB8 pairs, 12 cm baseline, 97 deg HFOV, global
+//                    shutter, auto exposure, sensor noise (camera_render.hpp).
+//                    The hardware trigger runs at camera_rate_hz: 15 Hz is the
+//                    sensor's rate; the missions default to kDefaultCameraRate_hz
+//                    so that a mission renders in minutes and stays a few
+//                    hundred MB (rivermap info prints the rate).
+//   sync pulses      laser 40 Hz and the camera trigger, stamped by the
 //                    microcontroller with fixed real offsets.
 // Ground truth: rt/gt/pose at 200 Hz, rt/gt/laser_mount, rt/gt/obstacles,
-// rt/gt/river_centerline (true width every metre).
-// Not yet simulated: the stereo camera images, river masks and the canopy
-// height grid (issue 3 stays open for them).
+// rt/gt/river_centerline (true width every metre), rt/gt/canopy_grid, and
+// rt/gt/river_mask for every left image (with the true horizon).
 #pragma once
 
 #include <cstdint>
@@ -41,15 +47,22 @@ struct SimOptions {
   std::uint64_t seed = 1;
   double duration_limit_s = 0.0;  // > 0: stop the mission after this long
   double gps_rate_hz = 2.0;
+  double camera_rate_hz = 0.0;    // [Hz] 0 = kDefaultCameraRate_hz; <= kCameraMaxRate_hz
+  int render_threads = 2;         // rows of each view split over this many threads
 };
+
+inline constexpr double kCameraMaxRate_hz = 15.0;      // the Bumblebee2's rate
+inline constexpr double kDefaultCameraRate_hz = 5.0;   // what the missions render by default
 
 struct SimReport {
   double mission_s = 0.0;
   double path_length_m = 0.0;
   std::uint64_t laser_scans = 0, imu = 0, gps = 0, gps_denied = 0, altimeter = 0, encoder = 0, sync = 0, gt_pose = 0;
+  std::uint64_t camera_frames = 0;
+  double camera_rate_hz = 0.0;
   std::uint64_t laser_returns = 0, laser_no_returns = 0;
   // [s] generation time per sensor (steady clock of the tool; write included)
-  double laser_s = 0, imu_s = 0, gps_s = 0, altimeter_s = 0, sync_s = 0, gt_s = 0, total_s = 0;
+  double laser_s = 0, imu_s = 0, gps_s = 0, altimeter_s = 0, sync_s = 0, gt_s = 0, camera_s = 0, total_s = 0;
 };
 
 Status simulate(const SimOptions& options, const std::string& out_path, SimReport* report);

@@ -65,6 +65,8 @@ class World {
   const std::vector<Primitive>& primitives() const { return prims_; }
   double length_m() const { return params_.length_m; }
   double bridge_x() const { return bridge_x_; }
+  // [m] height of the brush-covered terrain above the water, before the brush bumps.
+  double bank_top_m() const { return bank_top_m_; }
 
  private:
   void add_capsule(msg::ObstacleKind kind, const Vec3& a, const Vec3& b, double r);

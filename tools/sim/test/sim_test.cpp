@@ -174,12 +174,18 @@ TEST(Simulate, ThreeSecondsOfSmokeHaveEverySensorAtItsRateAndAreDeterministic) {
   EXPECT_EQ(rep.encoder, 242u);   // start and end of each scan
   EXPECT_EQ(rep.altimeter, 61u);  // 20 Hz
   EXPECT_EQ(rep.gps, 7u);         // 2 Hz
+  EXPECT_EQ(rep.camera_rate_hz, kDefaultCameraRate_hz);
+  EXPECT_EQ(rep.camera_frames, 15u);  // 5 Hz; the pair shot at 3.0 s is published after the end
+  EXPECT_EQ(rep.sync, 121u + 16u);    // laser 40 Hz, camera trigger 5 Hz
   EXPECT_EQ(rep.laser_returns + rep.laser_no_returns, 121u * 1081u);
   EXPECT_GT(rep.laser_returns, 121u * 1081u / 4);   // banks, trees and near water
   EXPECT_GT(rep.laser_no_returns, 121u * 1081u / 20);  // sky and grazing water
   SimReport rep2;
   ASSERT_TRUE(simulate(SimOptions{.mission = Mission::kSmoke, .seed = 11, .duration_limit_s = 3.0}, b, &rep2).is_ok());
-  ASSERT_TRUE(simulate(SimOptions{.mission = Mission::kSmoke, .seed = 12, .duration_limit_s = 3.0}, c, nullptr).is_ok());
+  // Another seed (camera at 1 Hz to keep the test short) gives another file.
+  ASSERT_TRUE(simulate(SimOptions{.mission = Mission::kSmoke, .seed = 12, .duration_limit_s = 3.0, .camera_rate_hz = 1.0},
+                       c, nullptr)
+                  .is_ok());
   EXPECT_EQ(slurp(a), slurp(b));
   EXPECT_NE(slurp(a), slurp(c));
 
@@ -191,18 +197,64 @@ TEST(Simulate, ThreeSecondsOfSmokeHaveEverySensorAtItsRateAndAreDeterministic) {
   for (const mcap::ChannelInfo& ch : in.reader().channels()) topics.push_back(ch.topic);
   for (const char* t : {"rt/sensors/laser_scan", "rt/sensors/imu", "rt/sensors/gps", "rt/sensors/altimeter",
                         "rt/sensors/sweep_encoder", "rt/sensors/sync_pulse", "rt/gt/pose", "rt/gt/laser_mount",
-                        "rt/gt/obstacles", "rt/gt/river_centerline"}) {
+                        "rt/gt/obstacles", "rt/gt/river_centerline", "rt/sensors/stereo/image",
+                        "rt/sensors/stereo/left/camera_info", "rt/sensors/stereo/right/camera_info",
+                        "rt/gt/river_mask", "rt/gt/canopy_grid"}) {
     EXPECT_NE(std::find(topics.begin(), topics.end(), t), topics.end()) << t;
   }
   runtime::InputSource::Item item{};
   msg::LaserMountTruth mount;
   bool saw_mount = false;
+  msg::StereoImage stereo;
+  msg::GtRiverMask mask;
+  msg::CameraInfo info_right;
+  std::uint64_t pairs = 0, masks = 0, water_px = 0;
+  std::int64_t last_sample_ns = -1;
   while (in.next(item)) {
-    if (item.topic != msgs::TopicId::gt_laser_mount) continue;
-    ASSERT_TRUE(msgs::topic_info(item.topic).codec->deserialize(item.cdr, &mount).is_ok());
-    saw_mount = true;
+    const msgs::TopicCodec& codec = *msgs::topic_info(item.topic).codec;
+    if (item.topic == msgs::TopicId::gt_laser_mount) {
+      ASSERT_TRUE(codec.deserialize(item.cdr, &mount).is_ok());
+      saw_mount = true;
+    } else if (item.topic == msgs::TopicId::camera_info_right) {
+      ASSERT_TRUE(codec.deserialize(item.cdr, &info_right).is_ok());
+    } else if (item.topic == msgs::TopicId::stereo_image) {
+      ASSERT_TRUE(codec.deserialize(item.cdr, &stereo).is_ok());
+      EXPECT_EQ(stereo.frame_seq(), pairs);
+      EXPECT_EQ(stereo.left().encoding(), msg::PIXEL_ENCODING_BAYER_RGGB8);
+      EXPECT_EQ(stereo.left().width_px(), 1024);
+      EXPECT_EQ(stereo.right().height_px(), 768);
+      EXPECT_EQ(stereo.left().data().size(), 1024u * 768u);
+      EXPECT_EQ(stereo.right().data().size(), 1024u * 768u);
+      EXPECT_EQ(stereo.timestamp() - stereo.timestamp_sample(), 40'000'000u);
+      EXPECT_GT(stereo.left().exposure_us(), 0.0f);
+      EXPECT_NE(stereo.left().data(), stereo.right().data());
+      last_sample_ns = static_cast<std::int64_t>(stereo.timestamp_sample());
+      ++pairs;
+    } else if (item.topic == msgs::TopicId::gt_river_mask) {
+      ASSERT_TRUE(codec.deserialize(item.cdr, &mask).is_ok());
+      // Written right after its pair, with the same capture time.
+      EXPECT_EQ(static_cast<std::int64_t>(mask.timestamp_sample()), last_sample_ns);
+      EXPECT_EQ(mask.frame_seq() + 1, pairs);
+      ASSERT_EQ(mask.mask().size(), 1024u * 768u);
+      ASSERT_FALSE(std::isnan(mask.horizon_row_px()));
+      // Water is only ever seen below the true horizon.
+      for (std::size_t v = 0; v < 768; ++v) {
+        for (std::size_t u = 0; u < 1024; ++u) {
+          if (mask.mask()[v * 1024 + u] == 0) continue;
+          ++water_px;
+          const double row = mask.horizon_row_px() + mask.horizon_slope() * (static_cast<double>(u) - 511.5);
+          EXPECT_GT(static_cast<double>(v), row - 1.0) << "water above the horizon at " << u << "," << v;
+          if (static_cast<double>(v) <= row - 1.0) break;
+        }
+      }
+      ++masks;
+    }
   }
   ASSERT_TRUE(saw_mount);
+  EXPECT_EQ(pairs, 15u);
+  EXPECT_EQ(masks, 15u);
+  EXPECT_GT(water_px, 15u * 1024u * 768u / 10);  // the river fills a good part of the view
+  EXPECT_NEAR(info_right.p()[3], -info_right.k()[0] * 0.12, 1e-9);
   // The true T_m differs from the hand-measured one by the injected 0.8 deg / 8 mm.
   const Eigen::Quaterniond qt(mount.q_true()[0], mount.q_true()[1], mount.q_true()[2], mount.q_true()[3]);
   const Eigen::Quaterniond qn(mount.q_nominal()[0], mount.q_nominal()[1], mount.q_nominal()[2], mount.q_nominal()[3]);
