@@ -1,6 +1,7 @@
 # modules/: one folder per module (header = specification, source, tests).
 add_subdirectory(sensor_watchdog)
 add_subdirectory(velocity_limits)
+add_subdirectory(laser_registration)
 
 # The module graph that `rivermap run` builds, in configure order.
-rivermap_library(rivermap_modules SOURCES registry.cpp DEPS rivermap_sensor_watchdog)
+rivermap_library(rivermap_modules SOURCES registry.cpp DEPS rivermap_sensor_watchdog rivermap_laser_registration)

@@ -343,7 +343,9 @@ int cmd_eval(const std::vector<std::string>& args) {
         ++clouds;
         if (!detector || cloud.frame() != msg::FRAME_WORLD_ENU) continue;
         points.clear();
-        for (const msg::CloudPoint& p : cloud.points()) points.push_back({p.x_m(), p.y_m(), p.z_m()});
+        for (const msg::CloudPoint& p : cloud.points()) {
+          if (p.kind() == msg::POINT_RETURN) points.push_back({p.x_m(), p.y_m(), p.z_m()});  // not free-space rays
+        }
         detector->add_points(points);
       } else {
         eval::LimitSample l;
