@@ -3,14 +3,16 @@
 # A 20 s slice of the smoke mission, generated once for the CLI tests.
 set(RIVERMAP_TEST_MISSION ${CMAKE_BINARY_DIR}/test-data/smoke20.mcap)
 add_test(NAME cli_mission_fixture
-         COMMAND rivermap sim --mission smoke --seed 3 --duration 20 --out ${RIVERMAP_TEST_MISSION})
+         COMMAND rivermap sim --mission smoke --seed 3 --duration 20 --camera-rate 1 --out ${RIVERMAP_TEST_MISSION})
 set_tests_properties(cli_mission_fixture PROPERTIES FIXTURES_SETUP cli_mission TIMEOUT 600)
 
-# Generating the full default mission under the sanitizers takes minutes.
+# The default mission is generated once into build/test-cache (shared by the
+# presets) and replayed; generating it takes minutes.
 rivermap_test(cli_test SOURCES cli/cli_test.cpp DEPS rivermap_core
               PROPERTIES TIMEOUT 900 FIXTURES_REQUIRED cli_mission)
 target_compile_definitions(cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
-                                            RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}")
+                                            RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}"
+                                            RIVERMAP_SHARED_TEST_CACHE="${CMAKE_SOURCE_DIR}/build/test-cache")
 add_dependencies(cli_test rivermap)
 
 # `rivermap safe-velocity` against the detection-confidence library (no fixture).

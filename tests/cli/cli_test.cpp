@@ -6,6 +6,7 @@
 
 #include <array>
 #include <cstdio>
+#include <filesystem>
 #include <fstream>
 #include <string>
 #include <vector>
@@ -32,8 +33,8 @@ struct CliRun {
 
 // Runs the CLI with RIVERMAP_CACHE_DIR inside the test's temp dir, DDS off
 // unless asked; captures stdout+stderr.
-CliRun rivermap(const std::string& args) {
-  const std::string cmd = "RIVERMAP_CACHE_DIR='" + tmpdir() + "/cache' " RIVERMAP_CLI_PATH " " + args + " 2>&1";
+CliRun rivermap(const std::string& args, const std::string& cache_dir = tmpdir() + "/cache") {
+  const std::string cmd = "RIVERMAP_CACHE_DIR='" + cache_dir + "' " RIVERMAP_CLI_PATH " " + args + " 2>&1";
   FILE* p = popen(cmd.c_str(), "r");
   EXPECT_NE(p, nullptr);
   std::string out;
@@ -57,17 +58,33 @@ void write_file(const std::string& path, const std::string& content) {
 // The 20 s smoke slice the cli_mission_fixture test generated.
 const std::string kMission = std::string("'") + RIVERMAP_TEST_MISSION + "'";
 
+bool has_default_mission(const std::string& dir) {
+  std::error_code ec;
+  for (const auto& e : std::filesystem::directory_iterator(dir, ec)) {
+    const std::string name = e.path().filename().string();
+    if (name.rfind("default-mission-", 0) == 0 && name.size() > 5 && name.substr(name.size() - 5) == ".mcap") return true;
+  }
+  return false;
+}
+
 // The one test that generates the full default mission (smoke, fixed seed)
-// into an empty cache, and replays it twice.
+// on first use, and replays it twice. Its cache is shared by the build
+// presets (RIVERMAP_SHARED_TEST_CACHE): the release run generates the
+// mission, and the sanitizer presets, where rendering it would take many
+// minutes, replay it (the 20 s fixture mission covers generation there).
 TEST(Cli, DefaultMissionDigestIsTheSameOnEveryRunAndOverDds) {
-  const CliRun a = rivermap("run --out '" + tmpdir() + "/a' --no-dds");
+  const std::string cache = RIVERMAP_SHARED_TEST_CACHE;
+  const bool cached = has_default_mission(cache);
+  const CliRun a = rivermap("run --out '" + tmpdir() + "/a' --no-dds", cache);
   ASSERT_EQ(a.code, 0) << a.out;
-  const CliRun b = rivermap("run --out '" + tmpdir() + "/b'");  // outputs also published on loopback DDS
+  EXPECT_TRUE(has_default_mission(cache));
+  // outputs also published on loopback DDS
+  const CliRun b = rivermap("run --out '" + tmpdir() + "/b'", cache);
   ASSERT_EQ(b.code, 0) << b.out;
   ASSERT_EQ(last_line(a.out).rfind("digest: ", 0), 0u) << a.out;
   EXPECT_EQ(last_line(a.out).size(), std::string("digest: ").size() + 64);
   EXPECT_EQ(last_line(a.out), last_line(b.out));
-  EXPECT_NE(a.out.find("generating the default mission"), std::string::npos) << a.out;
+  EXPECT_EQ(a.out.find("generating the default mission") != std::string::npos, !cached) << a.out;
   EXPECT_EQ(b.out.find("generating the default mission"), std::string::npos) << "the second run uses the cache";
   // summary.json carries the same digest.
   std::ifstream f(tmpdir() + "/a/summary.json");
@@ -98,9 +115,12 @@ TEST(Cli, InfoShowsEverySensorAtItsRate) {
   EXPECT_NE(info_line(info.out, "rt/gt/pose").find(" 200.00 "), std::string::npos) << info.out;
   EXPECT_FALSE(info_line(info.out, "rt/sensors/sync_pulse").empty()) << info.out;
   EXPECT_FALSE(info_line(info.out, "rt/gt/laser_mount").empty()) << info.out;
-  // The camera renders at the simulator's default 5 Hz trigger, and says so.
-  EXPECT_NE(info_line(info.out, "rt/sensors/stereo/image").find(" 5.00 "), std::string::npos) << info.out;
-  EXPECT_NE(info_line(info.out, "rt/gt/river_mask").find(" 5.00 "), std::string::npos) << info.out;
+  // The fixture renders the camera at 1 Hz (--camera-rate 1), and the file says so.
+  EXPECT_NE(info_line(info.out, "rt/sensors/stereo/image").find(" 1.00 "), std::string::npos) << info.out;
+  EXPECT_NE(info_line(info.out, "rt/gt/river_mask").find(" 1.00 "), std::string::npos) << info.out;
+  EXPECT_NE(info.out.find("metadata:  rivermap.sim"), std::string::npos) << info.out;
+  EXPECT_NE(info.out.find("camera_rate_hz: 1\n"), std::string::npos) << info.out;
+  EXPECT_NE(info.out.find("below the Bumblebee2's 15 Hz"), std::string::npos) << info.out;
   EXPECT_FALSE(info_line(info.out, "rt/sensors/stereo/left/camera_info").empty()) << info.out;
   EXPECT_FALSE(info_line(info.out, "rt/gt/canopy_grid").empty()) << info.out;
 }

@@ -110,6 +110,8 @@ int cmd_sim(const std::vector<std::string>& args) {
   };
   rate("laser", rep.laser_s, rep.laser_scans);
   rate("camera", rep.camera_s, rep.camera_frames);
+  std::printf("  (the camera renders on its own thread, beside the rest; the loop waited %.2f s for it)\n",
+              rep.camera_wait_s);
   rate("imu", rep.imu_s, rep.imu);
   rate("gps", rep.gps_s, rep.gps);
   rate("altimeter", rep.altimeter_s, rep.altimeter);

@@ -24,9 +24,13 @@ constexpr double kHeightPerExcess = 1.05; // [1] h <= this * (distance beyond th
 constexpr double kLipExcess = 1.6;        // [1] |grad| of the distance beyond the edge (curved centerline)
 constexpr double kLipHeight = 2.2;        // [1] |grad h|: bank slope, brush bumps
 constexpr double kMinStep_m = 0.05;       // terrain march: smallest step near the camera
-constexpr double kMinStepPerRange = 0.003;  // ... growing with range (about a pixel footprint)
+constexpr double kMinStepPerRange = 0.005;  // ... growing with range (a few pixel footprints)
+constexpr double kMinStepReflected_m = 0.15;       // ... for reflected rays (only shading depends on them)
+constexpr double kMinStepPerRangeReflected = 0.01;
 constexpr int kMaxMarchSteps = 600;
-constexpr int kBisections = 10;
+constexpr int kRefineSteps = 2;           // false-position refinements of a terrain crossing
+constexpr double kBoundPerExcess = kBankSlope + kBrushMax_m;  // [1] slope in excess of bank + brush-max bound
+constexpr double kLipBrush = 0.75;        // [1] |grad| of the brush bumps (0.15 (1.73 + 2.40) + 0.1 * 1.10)
 constexpr double kLutStep_m = 0.05;       // centerline table spacing (interpolation error ~1e-5 m)
 constexpr double kLutMargin_m = 260.0;    // table reaches this far beyond both ends of the river
 
@@ -253,16 +257,18 @@ double intersect(const P& pr, const Vec3& o, const Vec3& d, Vec3& n) {
   }
 }
 
-// sin to ~1e-9 (range reduction to [-pi/2, pi/2], odd Taylor polynomial):
+// sin to ~4e-6 (range reduction to [-pi/2, pi/2], odd Taylor polynomial):
 // the terrain march evaluates the brush bumps a lot.
 inline double fast_sin(double x) {
-  const double k = std::nearbyint(x * (1.0 / kPi));
+  constexpr double kRound = 0x1.8p52;  // adding and subtracting rounds to the nearest integer (|x| << 2^51)
+  const double k = (x * (1.0 / kPi) + kRound) - kRound;
   double r = x - k * kPi;  // [-pi/2, pi/2], sin(x) = (-1)^k sin(r)
   const double r2 = r * r;
   const double p =
-      r * (1 + r2 * (-1.0 / 6 + r2 * (1.0 / 120 + r2 * (-1.0 / 5040 + r2 * (1.0 / 362880 + r2 * (-1.0 / 39916800 + r2 * (1.0 / 6227020800.0)))))));
+      r * (1 + r2 * (-1.0 / 6 + r2 * (1.0 / 120 + r2 * (-1.0 / 5040 + r2 * (1.0 / 362880)))));
   return (static_cast<std::int64_t>(k) & 1) ? -p : p;
 }
+inline double fast_cos(double x) { return fast_sin(x + 0.5 * kPi); }
 
 // The brush bumps of World::terrain_height_m and their gradient.
 inline double brush_m(double x, double y, double* gx, double* gy) {
@@ -270,7 +276,7 @@ inline double brush_m(double x, double y, double* gx, double* gy) {
   const double sa = fast_sin(a), sb = fast_sin(b), sc = fast_sin(c);
   const double v = 0.15 * sa * sb + 0.1 * sc;
   if (gx != nullptr) {
-    const double ca = std::cos(a), cb = std::cos(b), cc = std::cos(c);
+    const double ca = fast_cos(a), cb = fast_cos(b), cc = fast_cos(c);
     *gx = 0.15 * (ca * 1.7 * sb + sa * cb * -0.7) + 0.1 * cc * 0.45;
     *gy = 0.15 * (ca * 0.3 * sb + sa * cb * 2.3) + 0.1 * cc;
   }
@@ -348,12 +354,13 @@ struct RenderKernel {
   };
 
   void lut(double x, double& c, double& k, double& hw) const {
-    const double fi = std::clamp((x - r.lut_x0_m_) * (1.0 / kLutStep_m), 0.0, static_cast<double>(r.lut_c_.size() - 2));
+    const double fi = std::clamp((x - r.lut_x0_m_) * (1.0 / kLutStep_m), 0.0, r.lut_max_i_);
     const auto i = static_cast<std::size_t>(fi);
     const double a = fi - static_cast<double>(i);
-    c = r.lut_c_[i] + a * (r.lut_c_[i + 1] - r.lut_c_[i]);
-    k = r.lut_k_[i] + a * (r.lut_k_[i + 1] - r.lut_k_[i]);
-    hw = r.lut_hw_[i] + a * (r.lut_hw_[i + 1] - r.lut_hw_[i]);
+    const CameraRenderer::LutEntry& e = r.lut_[i];
+    c = e.c + a * e.dc;
+    k = e.k + a * e.dk;
+    hw = e.hw + a * e.dhw;
   }
   // Distance beyond the water's edge (< 0 over the water).
   double excess(double x, double y) const {
@@ -367,7 +374,12 @@ struct RenderKernel {
   }
 
   // Terrain/water along o + t d, t in (0, t_end): kWater, kTerrain or kSky (none).
-  Kind march(const Vec3& o, const Vec3& d, double t_end, double& t_hit) const {
+  // A conservative march (steps bounded by Lipschitz constants of the terrain,
+  // never below the pixel-footprint minimum step); a crossing is refined by
+  // false position (the terrain is smooth at the scale of a step).
+  // min_step_m / min_step_per_range: the step floor (coarser for reflected rays).
+  Kind march(const Vec3& o, const Vec3& d, double t_end, double min_step_m, double min_step_per_range,
+             double& t_hit) const {
     double ta = 0, tb = t_end, t_zero = kInf;
     const double dz = d.z();
     if (dz < 0) {
@@ -381,36 +393,82 @@ struct RenderKernel {
     if (ta >= tb) return kSky;
     const bool reaches_water = t_zero <= t_end;
     const double dxy = std::sqrt(d.x() * d.x() + d.y() * d.y());
-    const double rate_g = std::fabs(dz) + kHeightPerExcess * kLipExcess * dxy;
-    const double rate_h = std::fabs(dz) + kLipHeight * dxy;
-    double t = ta, prev = ta;
+    const double adz = std::fabs(dz);
+    const double inv_rate_g = 1.0 / (adz + kHeightPerExcess * kLipExcess * dxy);
+    const double inv_rate_h = 1.0 / (adz + kLipHeight * dxy);
+    const double inv_rate_b = 1.0 / (adz + kBoundPerExcess * kLipExcess * dxy);
+    const double inv_rate_p = 1.0 / (adz + kLipBrush * dxy);
+    const double inv_exit_p = dxy > 0 ? 1.0 / (kLipExcess * dxy) : kInf;
+    const double bank_top = r.bank_top_m_, ex_plateau = r.ex_plateau_m_;
+    double t = ta, prev = ta, gap_prev = o.z() + ta * dz;
     for (int it = 0; it < kMaxMarchSteps; ++it) {
-      const Vec3 p = o + t * d;
-      const double ex = excess(p.x(), p.y());
+      const double px = o.x() + t * d.x(), py = o.y() + t * d.y(), pz = o.z() + t * dz;
+      double c, k, hw;
+      lut(px, c, k, hw);
+      const double ex = std::fabs((py - c) * k) - hw;
       // Conservative bound: below the terrain needs z < 1.05 * excess.
-      double step = (p.z() - kHeightPerExcess * ex) / rate_g;
+      double step = (pz - kHeightPerExcess * ex) * inv_rate_g;
+      double gap = pz;
       if (ex > 0) {
-        const double gap = p.z() - height(p.x(), p.y(), ex);
-        if (gap < 0) {
-          double lo = prev, hi = t;
-          for (int i = 0; i < kBisections; ++i) {
-            const double mid = 0.5 * (lo + hi);
-            const Vec3 q = o + mid * d;
-            (q.z() > height(q.x(), q.y(), excess(q.x(), q.y())) ? lo : hi) = mid;
+        const double base = std::min(bank_top, kBankSlope * ex);
+        const double m = std::min(1.0, ex);
+        // Cheap upper bound of the terrain (the brush at its highest): far
+        // above it the brush need not be evaluated.
+        const double gap_b = pz - base - kBrushMax_m * m;
+        if (gap_b > kBrushMax_m) {
+          gap = gap_b;
+          step = std::max(step, gap_b * inv_rate_b);
+        } else {
+          gap = pz - base - std::max(0.0, brush_m(px, py, nullptr, nullptr)) * m;
+          if (gap < 0) {
+            t_hit = refine(o, d, prev, gap_prev, t, gap);
+            return kTerrain;
           }
-          t_hit = hi;
-          return kTerrain;
+          step = std::max(step, gap * inv_rate_h);
+          // On the plateau (bank top reached, full brush) only the brush varies.
+          if (ex > ex_plateau) step = std::max(step, std::min(gap * inv_rate_p, (ex - ex_plateau) * inv_exit_p));
         }
-        step = std::max(step, gap / rate_h);
       } else if (t >= tb && reaches_water) {
         t_hit = t_zero;
         return kWater;
       }
       if (t >= tb) break;
+      // The step bounds certify [t, t + step]: at the end of the interval the
+      // ray is above the terrain, or over the water if it is at z = 0.
+      if (t + step >= tb) {
+        if (!reaches_water) break;
+        t_hit = t_zero;
+        return kWater;
+      }
       prev = t;
-      t = std::min(tb, t + std::max(step, std::max(kMinStep_m, kMinStepPerRange * t)));
+      gap_prev = gap;
+      t = std::min(tb, t + std::max(step, std::max(min_step_m, min_step_per_range * t)));
     }
     return kSky;
+  }
+
+  // Terrain crossing between lo (above, gap_lo >= 0) and hi (below, gap_hi < 0):
+  // Illinois false position on the gap z - h.
+  double refine(const Vec3& o, const Vec3& d, double lo, double gap_lo, double hi, double gap_hi) const {
+    int side = 0;
+    for (int i = 0; i < kRefineSteps; ++i) {
+      const double mid = lo + (hi - lo) * gap_lo / (gap_lo - gap_hi);
+      if (!(mid > lo && mid < hi)) break;
+      const double qx = o.x() + mid * d.x(), qy = o.y() + mid * d.y();
+      const double g = o.z() + mid * d.z() - height(qx, qy, excess(qx, qy));
+      if (g < 0) {
+        hi = mid;
+        gap_hi = g;
+        if (side == -1) gap_lo *= 0.5;
+        side = -1;
+      } else {
+        lo = mid;
+        gap_lo = g;
+        if (side == 1) gap_hi *= 0.5;
+        side = 1;
+      }
+    }
+    return hi;
   }
 
   TraceHit trace(const Vec3& o, const Vec3& d, double t_max, const std::uint32_t* items, std::uint32_t n_items,
@@ -430,7 +488,9 @@ struct RenderKernel {
       }
     }
     double t_ground;
-    const Kind g = march(o, d, h.t, t_ground);
+    const bool reflected = near_offset_m > 0;
+    const Kind g = march(o, d, h.t, reflected ? kMinStepReflected_m : kMinStep_m,
+                         reflected ? kMinStepPerRangeReflected : kMinStepPerRange, t_ground);
     if (g != kSky) {
       h.t = t_ground;
       h.kind = g;
@@ -472,7 +532,7 @@ struct RenderKernel {
     const double br = brush_m(p.x(), p.y(), &bgx, &bgy);
     constexpr double e = 0.05;
     const double ex_gx = (excess(p.x() + e, p.y()) - excess(p.x() - e, p.y())) / (2 * e);
-    const double ex_gy = (excess(p.x(), p.y() + e) - excess(p.x(), p.y() - e)) / (2 * e);
+    const double ex_gy = (std::fabs((p.y() + e - c) * k) - std::fabs((p.y() - e - c) * k)) / (2 * e);
     double gx = 0, gy = 0;
     if (kBankSlope * ex < r.bank_top_m_) {
       gx += kBankSlope * ex_gx;
@@ -585,7 +645,7 @@ struct RenderKernel {
       if (w <= 0) continue;
       const double kk = 2 * kPi / lambda;
       const double ph = kk * (kDir[i][0] * p.x() + kDir[i][1] * p.y()) - kk * q.ripple_speed_mps * std::sqrt(kLen[i]) * f.t_s;
-      const double s = amp * w * std::cos(ph);
+      const double s = amp * w * fast_cos(ph);
       sx += s * kDir[i][0];
       sy += s * kDir[i][1];
     }
@@ -597,23 +657,30 @@ struct RenderKernel {
     return Vec3(-sx, -sy, 1.0).normalized();
   }
 
-  Vec3f water(const Vec3& p, const Vec3& d, double range_m, int tile, int u, int v) const {
-    const double fp = range_m / r.cam_.fx_px / std::max(0.02, -d.z());
-    const Vec3 n = ripple_normal(p, fp);
+  double water_footprint(const Vec3& d, double range_m) const {
+    return range_m / r.cam_.fx_px / std::max(0.02, -d.z());
+  }
+
+  // Radiance reflected by the water at p (ripple normal n) towards the camera, before the Fresnel factor.
+  Vec3f reflection(const Vec3& p, const Vec3& d, const Vec3& n, double range_m, int tile, int u, int v) const {
     Vec3 rd = d - 2 * d.dot(n) * n;
     if (rd.z() < kMinReflectZ) {
       rd.z() = kMinReflectZ;
       rd.normalize();
     }
-    const double cos_i = std::max(0.0, -d.dot(n));
-    const double m = 1 - cos_i, m2 = m * m;
-    const double fres = kFresnelF0 + (1 - kFresnelF0) * m2 * m2 * m;  // Schlick
     const std::uint32_t s0 = r.tile_start_mirror_[tile], s1 = r.tile_start_mirror_[tile + 1];
     const double slack = range_m * 2 * kTiltClamp * r.params_.ripple_slope_rad;
     const Vec3 o = Vec3(p.x(), p.y(), 0.0);
     const TraceHit h = trace(o, rd, CameraRenderer::kMaxRange_m, r.tile_items_mirror_.data() + s0, s1 - s0,
                              r.prims_mirror_.data(), range_m + slack, u, v);
-    const Vec3f refl = surface(h, o, rd, range_m);
+    return surface(h, o, rd, range_m);
+  }
+
+  // Water radiance from the reflected radiance refl: Fresnel mix with the body colour, haze.
+  Vec3f water(const Vec3& p, const Vec3& d, const Vec3& n, double range_m, const Vec3f& refl) const {
+    const double cos_i = std::max(0.0, -d.dot(n));
+    const double m = 1 - cos_i, m2 = m * m;
+    const double fres = kFresnelF0 + (1 - kFresnelF0) * m2 * m2 * m;  // Schlick
     const double vis = r.sun_visibility(p.x(), p.y());
     const Vec3f body = r.params_.water_albedo.cwiseProduct(kSunColour * (kSunIrradiance * r.sun_.z() * vis) +
                                                           kAmbient * (0.4 + 0.6 * vis));
@@ -628,25 +695,29 @@ CameraRenderer::CameraRenderer(const World& world, const PinholeCamera& cam, con
               std::cos(params.sun_elevation_rad) * std::sin(params.sun_azimuth_rad), std::sin(params.sun_elevation_rad));
   bank_top_m_ = world.bank_top_m();
   hmax_m_ = bank_top_m_ + kBrushMax_m;
+  ex_plateau_m_ = std::max(1.0, bank_top_m_ / kBankSlope);
 
   // Centerline table.
   lut_x0_m_ = -kLutMargin_m;
   const auto n_lut = static_cast<std::size_t>((world.length_m() + 2 * kLutMargin_m) / kLutStep_m) + 2;
-  lut_c_.resize(n_lut);
-  lut_k_.resize(n_lut);
-  lut_hw_.resize(n_lut);
+  std::vector<double> lut_c(n_lut), lut_k(n_lut), lut_hw(n_lut);
   double y_min = kInf, y_max = -kInf;
   for (std::size_t i = 0; i < n_lut; ++i) {
     const double x = lut_x0_m_ + static_cast<double>(i) * kLutStep_m;
     const double dy = world.centerline_dy(x);
-    lut_c_[i] = world.centerline_y(x);
-    lut_k_[i] = 1.0 / std::sqrt(1.0 + dy * dy);
-    lut_hw_[i] = world.width_m(x) / 2;
+    lut_c[i] = world.centerline_y(x);
+    lut_k[i] = 1.0 / std::sqrt(1.0 + dy * dy);
+    lut_hw[i] = world.width_m(x) / 2;
     if (x >= -kShadowMarginX_m && x <= world.length_m() + kShadowMarginX_m) {
-      y_min = std::min(y_min, lut_c_[i]);
-      y_max = std::max(y_max, lut_c_[i]);
+      y_min = std::min(y_min, lut_c[i]);
+      y_max = std::max(y_max, lut_c[i]);
     }
   }
+  lut_.resize(n_lut);
+  for (std::size_t i = 0; i + 1 < n_lut; ++i)
+    lut_[i] = LutEntry{lut_c[i], lut_c[i + 1] - lut_c[i], lut_k[i], lut_k[i + 1] - lut_k[i], lut_hw[i], lut_hw[i + 1] - lut_hw[i], 0, 0};
+  lut_[n_lut - 1] = LutEntry{lut_c[n_lut - 1], 0, lut_k[n_lut - 1], 0, lut_hw[n_lut - 1], 0, 0, 0};
+  lut_max_i_ = static_cast<double>(n_lut - 2);
 
   // Sun shadow map: for each primitive, the ground cells its shadow can
   // reach, each tested with a ray towards the sun. Foliage lets some light
@@ -733,6 +804,11 @@ CameraRenderer::CameraRenderer(const World& world, const PinholeCamera& cam, con
   tile_items_direct_.resize(std::max<std::size_t>(cap * tiles, 1));
   tile_items_mirror_.resize(std::max<std::size_t>(cap * tiles, 1));
   row_sum_dn_.resize(static_cast<std::size_t>(cam_.height_px));
+  refl_nx_ = (cam_.width_px + 1) / 2;
+  refl_ny_ = (cam_.height_px + 1) / 2;
+  refl_.resize(3 * static_cast<std::size_t>(refl_nx_) * refl_ny_);
+  refl_ok_.resize(static_cast<std::size_t>(refl_nx_) * refl_ny_);
+  hit_cache_.resize(static_cast<std::size_t>(refl_nx_) * refl_ny_);
   gamma_lut_.resize(std::size_t{1} << kGammaLutBits);
   for (std::size_t i = 0; i < gamma_lut_.size(); ++i) {
     const double s = static_cast<double>(i) / static_cast<double>(gamma_lut_.size() - 1);
@@ -888,17 +964,20 @@ void CameraRenderer::render(const Eigen::Isometry3d& world_cam, double t_s, cons
   bin(f, false);
   bin(f, true);
 
-  next_block_.store(0);
-  {
-    std::lock_guard<std::mutex> lock(mutex_);
-    pending_ = static_cast<int>(workers_.size());
-    ++generation_;
-  }
-  cv_start_.notify_all();
-  render_rows(f);
-  {
-    std::unique_lock<std::mutex> lock(mutex_);
-    cv_done_.wait(lock, [this] { return pending_ == 0; });
+  for (int phase = 0; phase < 2; ++phase) {  // reflections at half resolution, then the pixels
+    f.phase = phase;
+    next_block_.store(0);
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      pending_ = static_cast<int>(workers_.size());
+      ++generation_;
+    }
+    cv_start_.notify_all();
+    render_rows(f);
+    {
+      std::unique_lock<std::mutex> lock(mutex_);
+      cv_done_.wait(lock, [this] { return pending_ == 0; });
+    }
   }
   double sum = 0;
   for (double s : row_sum_dn_) sum += s;
@@ -926,21 +1005,80 @@ void CameraRenderer::worker_loop() {
 void CameraRenderer::render_rows(const Frame& f) {
   const RenderKernel k{*this, f};
   const int w = cam_.width_px, h = cam_.height_px;
+  const auto pixel_ray = [&](int u, int v) {
+    const Vec3 dc((u - cam_.cx_px) / cam_.fx_px, (v - cam_.cy_px) / cam_.fy_px, 1.0);
+    return Vec3((f.r_world_cam * dc).normalized());
+  };
+  const auto direct = [&](int u, int v, const Vec3& d) {
+    const int tile = (v / kTile_px) * tiles_x_ + u / kTile_px;
+    const std::uint32_t s0 = tile_start_direct_[tile], s1 = tile_start_direct_[tile + 1];
+    return k.trace(f.o, d, kMaxRange_m, tile_items_direct_.data() + s0, s1 - s0, prims_direct_.data(), 0.0, u, v);
+  };
+
+  if (f.phase == 0) {
+    // Reflections at the even pixels (2i, 2j) that see the water; the other
+    // water pixels interpolate them (ripples blur the reflections anyway).
+    const int blocks = (refl_ny_ + kRowBlock - 1) / kRowBlock;
+    for (int b = next_block_.fetch_add(1); b < blocks; b = next_block_.fetch_add(1)) {
+      for (int j = b * kRowBlock; j < std::min(refl_ny_, (b + 1) * kRowBlock); ++j) {
+        for (int i = 0; i < refl_nx_; ++i) {
+          const int u = 2 * i, v = 2 * j;
+          const std::size_t idx = static_cast<std::size_t>(j) * refl_nx_ + i;
+          const Vec3 d = pixel_ray(u, v);
+          const RenderKernel::TraceHit hit = direct(u, v, d);
+          hit_cache_[idx] = CachedHit{hit.t, hit.n, hit.prim, static_cast<std::uint8_t>(hit.kind)};
+          refl_ok_[idx] = hit.kind == RenderKernel::kWater ? 1 : 0;
+          if (hit.kind != RenderKernel::kWater) continue;
+          const Vec3 p = f.o + hit.t * d;
+          const Vec3 n = k.ripple_normal(p, k.water_footprint(d, hit.t));
+          const Vec3f c = k.reflection(p, d, n, hit.t, (v / kTile_px) * tiles_x_ + u / kTile_px, u, v);
+          for (int ch = 0; ch < 3; ++ch) refl_[3 * idx + ch] = static_cast<float>(c[ch]);
+        }
+      }
+    }
+    return;
+  }
+
   const int blocks = (h + kRowBlock - 1) / kRowBlock;
   const double corner2 = cam_.cx_px * cam_.cx_px + cam_.cy_px * cam_.cy_px;
   for (int b = next_block_.fetch_add(1); b < blocks; b = next_block_.fetch_add(1)) {
     for (int v = b * kRowBlock; v < std::min(h, (b + 1) * kRowBlock); ++v) {
       double row_sum = 0;
+      const int j0 = v / 2, j1 = std::min(j0 + 1, refl_ny_ - 1);
+      const double bv = (v & 1) ? 0.5 : 0.0;
       for (int u = 0; u < w; ++u) {
-        const Vec3 dc((u - cam_.cx_px) / cam_.fx_px, (v - cam_.cy_px) / cam_.fy_px, 1.0);
-        const Vec3 d = (f.r_world_cam * dc).normalized();
-        const int tile = (v / kTile_px) * tiles_x_ + u / kTile_px;
-        const std::uint32_t s0 = tile_start_direct_[tile], s1 = tile_start_direct_[tile + 1];
-        const RenderKernel::TraceHit hit =
-            k.trace(f.o, d, kMaxRange_m, tile_items_direct_.data() + s0, s1 - s0, prims_direct_.data(), 0.0, u, v);
+        const Vec3 d = pixel_ray(u, v);
+        RenderKernel::TraceHit hit;
+        if (((u | v) & 1) == 0) {  // traced in phase 0
+          const CachedHit& c = hit_cache_[static_cast<std::size_t>(v / 2) * refl_nx_ + u / 2];
+          hit = RenderKernel::TraceHit{c.t, static_cast<RenderKernel::Kind>(c.kind), c.prim, c.n};
+        } else {
+          hit = direct(u, v, d);
+        }
         Vec3f rad;
         if (hit.kind == RenderKernel::kWater) {
-          rad = k.water(f.o + hit.t * d, d, hit.t, tile, u, v);
+          const Vec3 p = f.o + hit.t * d;
+          const Vec3 n = k.ripple_normal(p, k.water_footprint(d, hit.t));
+          // Bilinear interpolation over the neighbouring reflection samples that see the water.
+          const int i0 = u / 2, i1 = std::min(i0 + 1, refl_nx_ - 1);
+          const double bu = (u & 1) ? 0.5 : 0.0;
+          const int is[4] = {i0, i1, i0, i1}, js[4] = {j0, j0, j1, j1};
+          const double ws[4] = {(1 - bu) * (1 - bv), bu * (1 - bv), (1 - bu) * bv, bu * bv};
+          double wsum = 0;
+          float acc[3] = {0, 0, 0};
+          for (int q = 0; q < 4; ++q) {
+            const std::size_t idx = static_cast<std::size_t>(js[q]) * refl_nx_ + is[q];
+            if (ws[q] <= 0 || refl_ok_[idx] == 0) continue;
+            wsum += ws[q];
+            for (int ch = 0; ch < 3; ++ch) acc[ch] += static_cast<float>(ws[q]) * refl_[3 * idx + ch];
+          }
+          Vec3f refl;
+          if (wsum > 0) {
+            refl = Vec3f(acc[0], acc[1], acc[2]) / wsum;
+          } else {
+            refl = k.reflection(p, d, n, hit.t, (v / kTile_px) * tiles_x_ + u / kTile_px, u, v);
+          }
+          rad = k.water(p, d, n, hit.t, refl);
         } else {
           rad = k.surface(hit, f.o, d, 0.0);
         }

@@ -7,7 +7,11 @@
 // binned into 16x16 screen tiles (a second binning of the primitives as seen
 // by the camera mirrored about the water plane z = 0 serves the reflected
 // rays). The terrain is intersected by a conservative sphere-tracing-like
-// march over tabulated centerline/width functions. Sun shadows on the ground
+// march over tabulated centerline/width functions (Lipschitz step bounds,
+// cheaper above the brush and on the plateau, false-position refinement).
+// Reflections are traced at half resolution (the even pixels that see the
+// water, in a first pass) and interpolated bilinearly for the other water
+// pixels: ripples blur them anyway. Sun shadows on the ground
 // come from a 2D shadow map computed once per world. All textures are
 // procedural and fixed in world coordinates (consistent across the stereo
 // pair and across frames); all noise is counter-based, so the output does not
@@ -113,6 +117,7 @@ class CameraRenderer {
     std::uint8_t* mask;
     std::uint32_t n_direct, n_mirror;
     int ripple_margin_px;
+    int phase;  // 0: reflections at half resolution, 1: the pixels
   };
 
  private:
@@ -127,10 +132,16 @@ class CameraRenderer {
   Eigen::Vector3d sun_;  // unit vector towards the sun, ENU
   double hmax_m_;        // highest terrain point
   double bank_top_m_;
+  double ex_plateau_m_;  // [m] beyond the edge by this much the terrain is bank top + full brush
 
-  // Centerline table: y = c(x), 1/sqrt(1+c'^2), half width, every kLutStep.
+  // Centerline table: y = c(x), 1/sqrt(1+c'^2), half width, every kLutStep,
+  // each with the difference to the next entry (one cache line per lookup).
+  struct alignas(64) LutEntry {
+    double c, dc, k, dk, hw, dhw, pad0, pad1;
+  };
   double lut_x0_m_ = 0.0;
-  std::vector<double> lut_c_, lut_k_, lut_hw_;
+  double lut_max_i_ = 0.0;  // last index a lookup may interpolate from
+  std::vector<LutEntry> lut_;
 
   // Sun shadow map of the ground, 255 = fully lit.
   double sm_x0_m_ = 0.0, sm_y0_m_ = 0.0;
@@ -149,6 +160,18 @@ class CameraRenderer {
   std::vector<std::uint32_t> tile_items_direct_, tile_items_mirror_;
   std::vector<std::uint32_t> tile_fill_;
   std::vector<double> row_sum_dn_;
+  // Reflected radiance (linear RGB) at the even pixels (2i, 2j) that see the water, and which do.
+  int refl_nx_ = 0, refl_ny_ = 0;
+  std::vector<float> refl_;
+  std::vector<std::uint8_t> refl_ok_;
+  // The direct hits of those pixels, reused by the second phase.
+  struct CachedHit {
+    double t;
+    Eigen::Vector3d n;
+    const FramePrim* prim;
+    std::uint8_t kind;
+  };
+  std::vector<CachedHit> hit_cache_;
   double last_mean_dn_ = 0.0;
 
   // Worker pool: the caller and threads-1 workers take row blocks from next_block_.

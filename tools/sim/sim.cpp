@@ -1,6 +1,10 @@
 #include "tools/sim/sim.hpp"
 
+#include <array>
 #include <chrono>
+#include <condition_variable>
+#include <mutex>
+#include <thread>
 #include <cstdio>
 #include <string>
 #include <cmath>
@@ -118,6 +122,127 @@ Vec3 random_unit(Rng& rng) {
 }
 }  // namespace
 
+// Renders the stereo pairs ahead of the mission loop on its own thread. A
+// pair depends only on the trajectory and on the previous pair's exposure
+// (auto exposure), so it can be computed while the loop simulates the laser;
+// the loop takes the pairs in order at their publish times. Bytes are the
+// same as rendering in the loop.
+class CameraPipeline {
+ public:
+  struct Frame {
+    msg::StereoImage stereo;
+    msg::GtRiverMask mask;
+  };
+
+  CameraPipeline(const World& world, const Trajectory& traj, const StereoRig& rig, const CameraRenderParams& params,
+                 int threads, std::uint64_t seed, double rate_hz, std::uint32_t frames)
+      : traj_(traj), rig_(rig), seed_(seed), rate_hz_(rate_hz), frames_(frames),
+        renderer_(world, rig.cam, params, threads) {
+    for (Frame& f : slots_) {
+      init_plane(rig.cam, f.stereo.left());
+      init_plane(rig.cam, f.stereo.right());
+      f.mask.camera_frame(msg::FRAME_CAMERA_LEFT);
+      f.mask.width_px(static_cast<std::uint16_t>(rig.cam.width_px));
+      f.mask.height_px(static_cast<std::uint16_t>(rig.cam.height_px));
+      f.mask.mask().resize(f.stereo.left().data().size());
+    }
+    worker_ = std::thread([this] { produce(); });
+  }
+  ~CameraPipeline() {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      stop_ = true;
+    }
+    cv_.notify_all();
+    worker_.join();
+  }
+  CameraPipeline(const CameraPipeline&) = delete;
+  CameraPipeline& operator=(const CameraPipeline&) = delete;
+
+  std::uint32_t frames() const { return frames_; }
+  // Mission time of pair k's trigger (mid-exposure).
+  double trigger_s(std::uint32_t k) const { return k / rate_hz_; }
+  // Blocks until the next pair in order is rendered.
+  const Frame& acquire() {
+    std::unique_lock<std::mutex> lock(mutex_);
+    cv_.wait(lock, [this] { return produced_ > consumed_; });
+    return slots_[consumed_ % kSlots];
+  }
+  void release() {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      ++consumed_;
+    }
+    cv_.notify_all();
+  }
+  double render_s() const { return render_s_; }  // read after the last acquire
+
+ private:
+  static constexpr std::uint32_t kSlots = 3;
+
+  void produce() {
+    Exposure exposure{.exposure_us = 0.25 * rig_.exposure_max_us, .gain_db = 0.0};
+    for (std::uint32_t k = 0; k < frames_; ++k) {
+      {
+        std::unique_lock<std::mutex> lock(mutex_);
+        cv_.wait(lock, [&] { return stop_ || produced_ - consumed_ < kSlots; });
+        if (stop_) return;
+      }
+      const auto t0 = std::chrono::steady_clock::now();
+      Frame& f = slots_[k % kSlots];
+      // Global shutter: both views at the trigger time.
+      const double tc = trigger_s(k);
+      Vec3 p;
+      Eigen::Quaterniond q;
+      traj_.pose(tc, p, q);
+      const Eigen::Isometry3d left = camera_in_world(p, q, rig_, false);
+      const Eigen::Isometry3d right = camera_in_world(p, q, rig_, true);
+      const std::uint64_t key = (seed_ << 32) ^ (static_cast<std::uint64_t>(k) << 1);
+      renderer_.render(left, tc, exposure, key, f.stereo.left().data(), f.mask.mask());
+      renderer_.render(right, tc, exposure, key | 1u, f.stereo.right().data(), {});
+      for (msg::ImagePlane* plane : {&f.stereo.left(), &f.stereo.right()}) {
+        plane->exposure_us(static_cast<float>(exposure.exposure_us));
+        plane->gain_db(static_cast<float>(exposure.gain_db));
+      }
+      exposure = renderer_.next_exposure(exposure);
+      f.stereo.timestamp_sample(to_ns(tc));
+      f.stereo.timestamp(to_ns(tc) + kCameraLatency_ns);
+      f.stereo.frame_seq(k);
+      f.mask.timestamp_sample(f.stereo.timestamp_sample());
+      f.mask.timestamp(f.stereo.timestamp());
+      f.mask.frame_seq(k);
+      Eigen::Vector3d line;
+      if (horizon_line(rig_.cam, Eigen::Quaterniond(left.linear()), line)) {
+        f.mask.horizon_row_px(static_cast<float>(horizon_row_at(line, 0.5 * (rig_.cam.width_px - 1))));
+        f.mask.horizon_slope(static_cast<float>(-line.x() / line.y()));
+      } else {
+        f.mask.horizon_row_px(NAN);
+        f.mask.horizon_slope(NAN);
+      }
+      render_s_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      {
+        std::lock_guard<std::mutex> lock(mutex_);
+        ++produced_;
+      }
+      cv_.notify_all();
+    }
+  }
+
+  const Trajectory& traj_;
+  const StereoRig& rig_;
+  const std::uint64_t seed_;
+  const double rate_hz_;
+  const std::uint32_t frames_;
+  CameraRenderer renderer_;
+  std::array<Frame, kSlots> slots_;
+  std::mutex mutex_;
+  std::condition_variable cv_;
+  std::uint32_t produced_ = 0, consumed_ = 0;  // guarded by mutex_
+  bool stop_ = false;
+  double render_s_ = 0.0;  // worker only; read after the last acquire (ordered by the mutex)
+  std::thread worker_;
+};
+
 Status simulate(const SimOptions& options, const std::string& out_path, SimReport* report) {
   SimReport rep;
   const auto t_begin = std::chrono::steady_clock::now();
@@ -215,22 +340,16 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
   rep.camera_rate_hz = camera_rate_hz;
   CameraRenderParams render_params = camera_render_params(options.seed);
   render_params.exposure_max_us = rig.exposure_max_us;
-  CameraRenderer renderer(world, rig.cam, render_params, std::max(1, options.render_threads));
-  msg::StereoImage stereo;
-  init_plane(rig.cam, stereo.left());
-  init_plane(rig.cam, stereo.right());
-  msg::GtRiverMask mask;
-  mask.camera_frame(msg::FRAME_CAMERA_LEFT);
-  mask.width_px(static_cast<std::uint16_t>(rig.cam.width_px));
-  mask.height_px(static_cast<std::uint16_t>(rig.cam.height_px));
-  mask.mask().resize(stereo.left().data().size());
-  Exposure exposure{.exposure_us = 0.25 * rig.exposure_max_us, .gain_db = 0.0};
-  bool camera_pending = false;  // a rendered pair waits for its publish time
-  std::uint32_t camera_seq = 0;
 
   double duration = traj.duration_s();
   if (options.duration_limit_s > 0) duration = std::min(duration, options.duration_limit_s);
   rep.mission_s = duration;
+  // Pairs published (trigger + transfer latency) by the mission's last tick.
+  const double latency_s = static_cast<double>(kCameraLatency_ns) / 1e9;
+  const auto camera_frames =
+      duration >= latency_s ? static_cast<std::uint32_t>(std::floor((duration - latency_s) * camera_rate_hz + 1e-9)) + 1 : 0u;
+  CameraPipeline camera(world, traj, rig, render_params, std::max(1, options.render_threads), options.seed,
+                        camera_rate_hz, camera_frames);
   rep.path_length_m = traj.path_length_m();
 
   msg::PoseEstimate gt;
@@ -320,59 +439,23 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
 
     // A pair is written once the loop reaches its publish time, so that the
     // file stays in publish order.
-    if (st && camera_pending && static_cast<TimeNs>(stereo.timestamp()) <= to_ns(t)) {
-      Timed timed(rep.camera_s);
-      st = w.write(msgs::topics::stereo_image, stereo);
-      if (st) st = w.write(msgs::topics::gt_river_mask, mask);
-      camera_pending = false;
+    while (st && rep.camera_frames < camera.frames() &&
+           to_ns(camera.trigger_s(static_cast<std::uint32_t>(rep.camera_frames))) + kCameraLatency_ns <= to_ns(t)) {
+      Timed timed(rep.camera_wait_s);
+      const CameraPipeline::Frame& f = camera.acquire();
+      st = w.write(msgs::topics::stereo_image, f.stereo);
+      if (st) st = w.write(msgs::topics::gt_river_mask, f.mask);
+      camera.release();
       ++rep.camera_frames;
     }
     while (st && next_camera_s <= t) {
-      {
-        Timed timed(rep.sync_s);
-        sync.timestamp_sample(to_ns(next_camera_s) + kCameraSyncOffset_ns);
-        sync.timestamp(to_ns(next_camera_s) + kCameraSyncOffset_ns + kImuLatency_ns);
-        sync.source(msg::SYNC_SOURCE_CAMERA);
-        sync.pulse_seq(camera_pulse);
-        st = w.write(msgs::topics::sync_pulse, sync);
-        ++rep.sync;
-      }
-      if (st) {
-        // Global shutter: both views at the trigger time (mid-exposure).
-        Timed timed(rep.camera_s);
-        const double tc = next_camera_s;
-        Vec3 p;
-        Eigen::Quaterniond q;
-        traj.pose(tc, p, q);
-        const Eigen::Isometry3d left = camera_in_world(p, q, rig, false);
-        const Eigen::Isometry3d right = camera_in_world(p, q, rig, true);
-        const std::uint64_t key = (options.seed << 32) ^ (static_cast<std::uint64_t>(camera_pulse) << 1);
-        renderer.render(left, tc, exposure, key, stereo.left().data(), mask.mask());
-        stereo.left().exposure_us(static_cast<float>(exposure.exposure_us));
-        stereo.left().gain_db(static_cast<float>(exposure.gain_db));
-        renderer.render(right, tc, exposure, key | 1u, stereo.right().data(), {});
-        stereo.right().exposure_us(static_cast<float>(exposure.exposure_us));
-        stereo.right().gain_db(static_cast<float>(exposure.gain_db));
-        exposure = renderer.next_exposure(exposure);
-        stereo.timestamp_sample(to_ns(tc));
-        stereo.timestamp(to_ns(tc) + kCameraLatency_ns);
-        stereo.frame_seq(camera_seq);
-        mask.timestamp_sample(stereo.timestamp_sample());
-        mask.timestamp(stereo.timestamp());
-        mask.frame_seq(stereo.frame_seq());
-        Eigen::Vector3d line;
-        const Eigen::Quaterniond q_world_cam(left.linear());
-        const double centre_u = 0.5 * (rig.cam.width_px - 1);
-        if (horizon_line(rig.cam, q_world_cam, line)) {
-          mask.horizon_row_px(static_cast<float>(horizon_row_at(line, centre_u)));
-          mask.horizon_slope(static_cast<float>(-line.x() / line.y()));
-        } else {
-          mask.horizon_row_px(NAN);
-          mask.horizon_slope(NAN);
-        }
-        camera_pending = true;
-        ++camera_seq;
-      }
+      Timed timed(rep.sync_s);
+      sync.timestamp_sample(to_ns(next_camera_s) + kCameraSyncOffset_ns);
+      sync.timestamp(to_ns(next_camera_s) + kCameraSyncOffset_ns + kImuLatency_ns);
+      sync.source(msg::SYNC_SOURCE_CAMERA);
+      sync.pulse_seq(camera_pulse);
+      st = w.write(msgs::topics::sync_pulse, sync);
+      ++rep.sync;
       ++camera_pulse;
       next_camera_s = camera_pulse / camera_rate_hz;
     }
@@ -478,6 +561,7 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
       ++rep.gps;
     }
   }
+  rep.camera_s = camera.render_s();
   Status closed = w.close();
   rep.total_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_begin).count();
   if (report != nullptr) *report = rep;

@@ -62,7 +62,10 @@ struct SimReport {
   double camera_rate_hz = 0.0;
   std::uint64_t laser_returns = 0, laser_no_returns = 0;
   // [s] generation time per sensor (steady clock of the tool; write included)
-  double laser_s = 0, imu_s = 0, gps_s = 0, altimeter_s = 0, sync_s = 0, gt_s = 0, camera_s = 0, total_s = 0;
+  double laser_s = 0, imu_s = 0, gps_s = 0, altimeter_s = 0, sync_s = 0, gt_s = 0, total_s = 0;
+  // The camera renders on its own thread, concurrently: camera_s is its
+  // render time, camera_wait_s the time the mission loop waited for it.
+  double camera_s = 0, camera_wait_s = 0;
 };
 
 Status simulate(const SimOptions& options, const std::string& out_path, SimReport* report);
