@@ -3,3 +3,15 @@ rivermap_library(rivermap_detection_confidence SOURCES detection_confidence.cpp 
 if(RIVERMAP_BUILD_TESTS)
   rivermap_test(detection_confidence_test SOURCES test/detection_confidence_test.cpp DEPS rivermap_detection_confidence)
 endif()
+
+# The rolling local OctoMap and the FCL collision check (unknown = occupied).
+find_package(octomap REQUIRED)
+find_package(fcl REQUIRED)
+find_package(Eigen3 REQUIRED NO_MODULE)
+rivermap_library(rivermap_local_map SOURCES local_map.cpp collision.cpp DEPS rivermap_core ${OCTOMAP_LIBRARIES} fcl Eigen3::Eigen)
+target_include_directories(rivermap_local_map SYSTEM PUBLIC ${OCTOMAP_INCLUDE_DIRS})
+if(RIVERMAP_BUILD_TESTS)
+  rivermap_test(local_map_test SOURCES test/local_map_test.cpp DEPS rivermap_local_map)
+  rivermap_test(collision_test SOURCES test/collision_test.cpp DEPS rivermap_local_map)
+endif()
+rivermap_benchmark(bench_local_map SOURCES test/bench_local_map.cpp DEPS rivermap_local_map)

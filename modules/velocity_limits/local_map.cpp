@@ -1,0 +1,747 @@
+#include "modules/velocity_limits/local_map.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+
+namespace rivermap::velocity_limits {
+namespace {
+
+constexpr unsigned kTreeDepth = 16;
+constexpr unsigned kKeyCentre = 32768;
+constexpr double kReanchorM = 2000.0;  // OctoMap keys at 0.1 m reach +-3276.8 m
+constexpr double kClipEpsilonM = 1e-4;
+constexpr std::uint64_t kKeyMask = (std::uint64_t{1} << 48) - 1;
+// The coarse free ray stops this far before a return: more than the diagonal
+// of a 0.4 m cell (0.69 m), so the cell holding the return is not marked by it.
+constexpr double kCoarseMarginCells = 1.75;
+
+std::uint64_t pack(const octomap::OcTreeKey& k) {
+  return std::uint64_t{k[0]} | (std::uint64_t{k[1]} << 16) | (std::uint64_t{k[2]} << 32);
+}
+
+// OcTreeDataNode::children is protected and only OcTreeBaseImpl is a friend;
+// the eviction has to free children arrays (OctoMap's deleteNode leaks them),
+// so it reaches the member through a pointer-to-member of a derived class.
+struct ChildrenAccess : octomap::OcTreeNode {
+  static octomap::AbstractOcTreeNode**& of(octomap::OcTreeNode* n) { return n->*(&ChildrenAccess::children); }
+};
+
+}  // namespace
+
+namespace detail {
+
+KeySet::KeySet(std::size_t max_size) : max_size_(max_size) {
+  std::size_t cap = 16;
+  while (cap < 2 * max_size) cap <<= 1;  // load factor <= 0.5
+  slots_.assign(cap, 0);
+  mask_ = cap - 1;
+  clear();
+}
+
+void KeySet::clear() {
+  ++gen_;
+  if (gen_ >= (std::uint64_t{1} << (64 - kGenShift))) {  // stamp wrapped: really clear, once per 65535 uses
+    std::fill(slots_.begin(), slots_.end(), 0);
+    gen_ = 1;
+  }
+  size_ = 0;
+  full_ = false;
+}
+
+bool KeySet::insert(std::uint64_t key) {
+  std::size_t h = static_cast<std::size_t>((key * 0x9E3779B97F4A7C15ull) >> 20) & mask_;
+  for (;;) {
+    const std::uint64_t s = slots_[h];
+    if ((s >> kGenShift) != gen_) {
+      if (size_ >= max_size_) {
+        full_ = true;
+        return false;
+      }
+      slots_[h] = (gen_ << kGenShift) | key;
+      ++size_;
+      return true;
+    }
+    if ((s & kKeyMask) == key) return false;
+    h = (h + 1) & mask_;
+  }
+}
+
+bool KeySet::contains(std::uint64_t key) const {
+  std::size_t h = static_cast<std::size_t>((key * 0x9E3779B97F4A7C15ull) >> 20) & mask_;
+  for (;;) {
+    const std::uint64_t s = slots_[h];
+    if ((s >> kGenShift) != gen_) return false;
+    if ((s & kKeyMask) == key) return true;
+    h = (h + 1) & mask_;
+  }
+}
+
+CoarseFreeGrid::CoarseFreeGrid(double cell_m, const Eigen::Vector3d& max_extent_m) : cell_(cell_m) {
+  for (int a = 0; a < 3; ++a) n_(a) = static_cast<int>(std::ceil(max_extent_m(a) / cell_m)) + 2;
+  const std::size_t cells = static_cast<std::size_t>(n_.x()) * static_cast<std::size_t>(n_.y()) * static_cast<std::size_t>(n_.z());
+  bits_.assign(cells / 64 + 1, 0);
+}
+
+void CoarseFreeGrid::clear() { std::fill(bits_.begin(), bits_.end(), 0); }
+
+void CoarseFreeGrid::set_box(const Eigen::Vector3i& lo, const Eigen::Vector3i& hi_in) {
+  const Eigen::Vector3i hi = hi_in.cwiseMin(lo + n_);  // never more cells than the ring holds
+  const Eigen::Vector3i olo = lo_;
+  const Eigen::Vector3i ohi = hi_;
+  const auto in = [](int v, int l, int h) { return v >= l && v < h; };
+  for (int x = olo.x(); x < ohi.x(); ++x) {
+    const bool keep_x = in(x, lo.x(), hi.x());
+    for (int y = olo.y(); y < ohi.y(); ++y) {
+      if (keep_x && in(y, lo.y(), hi.y())) {  // only the z ranges leaving the box
+        for (int z = olo.z(); z < std::min(ohi.z(), lo.z()); ++z) clear_cell({x, y, z});
+        for (int z = std::max(olo.z(), hi.z()); z < ohi.z(); ++z) clear_cell({x, y, z});
+      } else {
+        for (int z = olo.z(); z < ohi.z(); ++z) clear_cell({x, y, z});
+      }
+    }
+  }
+  lo_ = lo;
+  hi_ = hi;
+  for (int a = 0; a < 3; ++a) lo_mod_(a) = ((lo(a) % n_(a)) + n_(a)) % n_(a);
+}
+
+// Amanatides-Woo traversal in cell units, clipped to the box.
+std::size_t CoarseFreeGrid::mark_segment(const Eigen::Vector3d& a_m, const Eigen::Vector3d& b_m) {
+  const Eigen::Vector3d a = a_m / cell_;
+  const Eigen::Vector3d d = b_m / cell_ - a;
+  Eigen::Vector3i c(static_cast<int>(std::floor(a.x())), static_cast<int>(std::floor(a.y())), static_cast<int>(std::floor(a.z())));
+  const Eigen::Vector3i last(static_cast<int>(std::floor(a.x() + d.x())), static_cast<int>(std::floor(a.y() + d.y())),
+                             static_cast<int>(std::floor(a.z() + d.z())));
+  Eigen::Vector3i step;
+  Eigen::Vector3d t_max;
+  Eigen::Vector3d t_delta;
+  for (int i = 0; i < 3; ++i) {
+    if (d(i) > 0) {
+      step(i) = 1;
+      t_delta(i) = 1.0 / d(i);
+      t_max(i) = (c(i) + 1 - a(i)) / d(i);
+    } else if (d(i) < 0) {
+      step(i) = -1;
+      t_delta(i) = -1.0 / d(i);
+      t_max(i) = (c(i) - a(i)) / d(i);
+    } else {
+      step(i) = 0;
+      t_delta(i) = std::numeric_limits<double>::infinity();
+      t_max(i) = std::numeric_limits<double>::infinity();
+    }
+  }
+  std::size_t marked = 0;
+  if (!in_box(c)) return 0;
+  for (;;) {
+    set_free(c);
+    ++marked;
+    if (c == last) break;
+    int ax = 0;
+    if (t_max(1) < t_max(ax)) ax = 1;
+    if (t_max(2) < t_max(ax)) ax = 2;
+    if (t_max(ax) > 1.0) break;
+    c(ax) += step(ax);
+    if (c(ax) < lo_(ax) || c(ax) >= hi_(ax)) break;
+    t_max(ax) += t_delta(ax);
+  }
+  return marked;
+}
+
+// OcTree with the keep-occupied rule and an eviction that frees whole subtrees.
+class MapTree final : public octomap::OcTree {
+ public:
+  MapTree(double resolution_m, bool keep_occupied) : OcTree(resolution_m), keep_occupied_(keep_occupied) {}
+
+  void updateNodeLogOdds(octomap::OcTreeNode* node, const float& update) const override {
+    // Strictly above the threshold: a node just created (log-odds 0) can still be cleared.
+    if (keep_occupied_ && update < 0 && node->getLogOdds() > this->occ_prob_thres_log) return;
+    OcTree::updateNodeLogOdds(node, update);
+  }
+
+  // Removes every node whose cube is not inside [lo, hi) (map frame). Returns nodes removed.
+  std::size_t evict_outside(const octomap::point3d& lo, const octomap::point3d& hi) {
+    lo_ = lo;
+    hi_ = hi;
+    removed_ = 0;
+    if (root == nullptr) return 0;
+    const std::array<unsigned, 3> k0 = {0, 0, 0};
+    if (evict_recurs(root, k0, 1u << kTreeDepth)) {
+      delete_subtree(root);
+      root = nullptr;
+    }
+    tree_size -= removed_;
+    size_changed = true;
+    return removed_;
+  }
+
+ private:
+  // Cube of keys [k0, k0 + span) per axis, in map coordinates.
+  bool outside(const std::array<unsigned, 3>& k0, unsigned span) const {
+    for (int a = 0; a < 3; ++a) {
+      const double mn = (static_cast<double>(k0[a]) - kKeyCentre) * resolution;
+      const double mx = mn + span * resolution;
+      if (mx <= lo_(a) || mn >= hi_(a)) return true;
+    }
+    return false;
+  }
+  bool inside(const std::array<unsigned, 3>& k0, unsigned span) const {
+    for (int a = 0; a < 3; ++a) {
+      const double mn = (static_cast<double>(k0[a]) - kKeyCentre) * resolution;
+      const double mx = mn + span * resolution;
+      if (mn < lo_(a) || mx > hi_(a)) return false;
+    }
+    return true;
+  }
+  void delete_subtree(octomap::OcTreeNode* n) {
+    octomap::AbstractOcTreeNode**& ch = ChildrenAccess::of(n);
+    if (ch != nullptr) {
+      for (int i = 0; i < 8; ++i)
+        if (ch[i] != nullptr) delete_subtree(static_cast<octomap::OcTreeNode*>(ch[i]));
+      delete[] ch;
+      ch = nullptr;
+    }
+    delete n;
+    ++removed_;
+  }
+  // Returns true if node lost all its children (the caller deletes it).
+  bool evict_recurs(octomap::OcTreeNode* node, const std::array<unsigned, 3>& k0, unsigned span) {
+    if (!nodeHasChildren(node)) {
+      if (span == 1) return false;
+      expandNode(node);  // a pruned leaf across the boundary: split it
+    }
+    octomap::AbstractOcTreeNode** ch = ChildrenAccess::of(node);
+    const unsigned half = span / 2;
+    bool any = false;
+    for (unsigned i = 0; i < 8; ++i) {
+      if (ch[i] == nullptr) continue;
+      const std::array<unsigned, 3> c = {k0[0] + ((i & 1) ? half : 0), k0[1] + ((i & 2) ? half : 0), k0[2] + ((i & 4) ? half : 0)};
+      auto* child = static_cast<octomap::OcTreeNode*>(ch[i]);
+      if (outside(c, half) || (!inside(c, half) && evict_recurs(child, c, half))) {
+        delete_subtree(child);
+        ch[i] = nullptr;
+      } else {
+        any = true;
+      }
+    }
+    if (!any) {
+      delete[] ChildrenAccess::of(node);
+      ChildrenAccess::of(node) = nullptr;
+      return true;
+    }
+    node->updateOccupancyChildren();
+    return false;
+  }
+
+  bool keep_occupied_;
+  octomap::point3d lo_;
+  octomap::point3d hi_;
+  std::size_t removed_ = 0;
+};
+
+}  // namespace detail
+
+namespace {
+std::array<std::size_t, runtime::FixedPool::kClassCount> pool_classes(std::size_t budget_bytes) {
+  const std::size_t nodes = LocalMap::max_nodes(budget_bytes);
+  const auto arrays = static_cast<std::size_t>(static_cast<double>(nodes) * LocalMap::kArrayBlocksPerNode);
+  // Scratch for small allocations made under the scope by others (FCL, libccd): 32- and 128-byte blocks.
+  const auto scratch = static_cast<std::size_t>(LocalMap::kScratchFraction * static_cast<double>(budget_bytes));
+  return {nodes, scratch / 2 / 32, arrays, scratch / 2 / 128};
+}
+
+Eigen::Vector3d window_extent(const LocalMapConfig& c) { return {2 * c.half_extent_m, 2 * c.half_extent_m, c.z_below_m + c.z_above_m}; }
+// What CoarseFreeGrid allocates for the window (charged to the budget).
+std::size_t coarse_bytes(const LocalMapConfig& c) {
+  std::size_t cells = 1;
+  for (int a = 0; a < 3; ++a) cells *= static_cast<std::size_t>(std::ceil(window_extent(c)(a) / c.coarse_resolution_m)) + 2;
+  return (cells / 64 + 1) * sizeof(std::uint64_t);
+}
+}  // namespace
+
+LocalMap::LocalMap(const LocalMapConfig& config)
+    : config_(config),
+      pool_(std::make_unique<runtime::FixedPool>(pool_classes(config.budget_bytes - std::min(config.budget_bytes / 2, coarse_bytes(config))))),
+      coarse_(config.coarse_resolution_m, window_extent(config)),
+      endpoint_set_(config.max_points_per_insert),
+      free_set_(config.max_free_voxels_per_insert + config.max_points_per_insert) {
+  {
+    runtime::PoolScope scope(*pool_);
+    tree_ = std::make_unique<detail::MapTree>(config_.resolution_m, config_.keep_occupied);
+  }
+  tree_->setProbHit(config_.prob_hit);
+  tree_->setProbMiss(config_.prob_miss);
+  tree_->setClampingThresMin(config_.clamp_min);
+  tree_->setClampingThresMax(config_.clamp_max);
+  tree_->setOccupancyThres(0.5);
+  // Non-owning: the FCL geometry shares the tree this map owns.
+  shared_ = std::shared_ptr<const octomap::OcTree>(tree_.get(), [](const octomap::OcTree*) {});
+  half_extent_ = config_.half_extent_m;
+  endpoints_.reserve(config_.max_points_per_insert);
+  free_cells_.reserve(config_.max_free_voxels_per_insert);
+  level_a_.reserve(config_.max_free_voxels_per_insert + config_.max_points_per_insert);
+  level_b_.reserve(config_.max_free_voxels_per_insert + config_.max_points_per_insert);
+}
+
+LocalMap::~LocalMap() {
+  shared_.reset();
+  tree_.reset();  // nodes go back to the pool before it is destroyed
+}
+
+const octomap::OcTree& LocalMap::tree() const { return *tree_; }
+std::shared_ptr<const octomap::OcTree> LocalMap::shared_tree() const { return shared_; }
+std::size_t LocalMap::node_count() const { return tree_->size(); }
+
+octomap::point3d LocalMap::to_map(const Eigen::Vector3d& p) const {
+  const Eigen::Vector3d m = p - anchor_;
+  return {static_cast<float>(m.x()), static_cast<float>(m.y()), static_cast<float>(m.z())};
+}
+
+Eigen::Vector3d LocalMap::window_min() const {
+  return {centre_.x() - half_extent_, centre_.y() - half_extent_, centre_.z() - config_.z_below_m};
+}
+Eigen::Vector3d LocalMap::window_max() const {
+  return {centre_.x() + half_extent_, centre_.y() + half_extent_, centre_.z() + config_.z_above_m};
+}
+
+bool LocalMap::in_window(const Eigen::Vector3d& p) const {
+  const Eigen::Vector3d lo = window_min();
+  const Eigen::Vector3d hi = window_max();
+  return (p.array() >= lo.array()).all() && (p.array() < hi.array()).all();
+}
+
+bool LocalMap::pool_high() const {
+  for (std::size_t c : {std::size_t{0}, std::size_t{2}})
+    if (static_cast<double>(pool_->in_use(c)) > kHighWaterFraction * static_cast<double>(pool_->capacity(c))) return true;
+  return false;
+}
+bool LocalMap::pool_low() const {
+  for (std::size_t c : {std::size_t{0}, std::size_t{2}})
+    if (static_cast<double>(pool_->in_use(c)) > kLowWaterFraction * static_cast<double>(pool_->capacity(c))) return false;
+  return true;
+}
+
+void LocalMap::update_coarse_box() {
+  const Eigen::Vector3d lo = (window_min() - anchor_) / coarse_.cell_m();
+  const Eigen::Vector3d hi = (window_max() - anchor_) / coarse_.cell_m();
+  coarse_.set_box({static_cast<int>(std::floor(lo.x())), static_cast<int>(std::floor(lo.y())), static_cast<int>(std::floor(lo.z()))},
+                  {static_cast<int>(std::ceil(hi.x())), static_cast<int>(std::ceil(hi.y())), static_cast<int>(std::ceil(hi.z()))});
+}
+
+void LocalMap::evict_outside() {
+  const auto t0 = std::chrono::steady_clock::now();
+  const Eigen::Vector3d lo = window_min() - anchor_;
+  const Eigen::Vector3d hi = window_max() - anchor_;
+  last_evicted_ = tree_->evict_outside(octomap::point3d(static_cast<float>(lo.x()), static_cast<float>(lo.y()), static_cast<float>(lo.z())),
+                                       octomap::point3d(static_cast<float>(hi.x()), static_cast<float>(hi.y()), static_cast<float>(hi.z())));
+  update_coarse_box();
+  last_evict_ns_ = static_cast<std::uint64_t>(std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::steady_clock::now() - t0).count());
+}
+
+bool LocalMap::recentre(const Eigen::Vector3d& position_m, bool force) {
+  runtime::PoolScope scope(*pool_);
+  if (!anchored_) {
+    anchor_ = position_m;
+    centre_ = position_m;
+    anchored_ = true;
+    update_coarse_box();
+    return true;
+  }
+  const double horizontal_m = (position_m - centre_).head<2>().norm();
+  const double vertical_m = std::abs(position_m.z() - centre_.z());
+  if (!force && horizontal_m <= config_.shift_m && vertical_m <= config_.shift_m) {
+    if (half_extent_ < config_.half_extent_m && pool_low()) {
+      half_extent_ = std::min(config_.half_extent_m, half_extent_ + config_.shift_m);
+      update_coarse_box();  // grows: nothing to clear
+    }
+    return false;
+  }
+  // On the voxel grid, so that the window's faces are voxel faces.
+  centre_ = anchor_ + ((position_m - anchor_) / config_.resolution_m).array().round().matrix() * config_.resolution_m;
+  if ((position_m - anchor_).norm() > kReanchorM) {  // rare: start a fresh tree around here
+    tree_->clear();
+    coarse_.clear();
+    anchor_ = position_m;
+    centre_ = position_m;
+    coarse_.set_box(Eigen::Vector3i::Zero(), Eigen::Vector3i::Zero());
+    update_coarse_box();
+    return true;
+  }
+  evict_outside();
+  return true;
+}
+
+bool LocalMap::pool_headroom() const {
+  // One updateNode creates at most kTreeDepth nodes and kTreeDepth children arrays.
+  return pool_->capacity(0) - pool_->in_use(0) > kTreeDepth && pool_->capacity(2) - pool_->in_use(2) > kTreeDepth;
+}
+
+InsertStats LocalMap::insert_scan(const Eigen::Vector3d& origin_m, std::span<const MapPoint> points) {
+  runtime::PoolScope scope(*pool_);
+  InsertStats stats;
+  if (!anchored_ || !in_window(origin_m)) recentre(origin_m, true);
+  const std::uint64_t overflows_before = pool_->overflow_count();
+  const octomap::point3d o = to_map(origin_m);
+  // More points than one batch holds: in batches, all of them.
+  const std::size_t batch = std::max<std::size_t>(1, config_.max_points_per_insert);
+  for (std::size_t i = 0; i < points.size(); i += batch) insert_chunk(o, points.subspan(i, std::min(batch, points.size() - i)), stats);
+  if (pool_high() && half_extent_ > config_.min_half_extent_m) {
+    half_extent_ = std::max(config_.min_half_extent_m, half_extent_ - config_.shift_m);
+    evict_outside();  // the farthest ring goes first
+    stats.status = InsertStatus::kWindowShrunk;
+  }
+  if (pool_->overflow_count() != overflows_before) stats.status = InsertStatus::kPoolOverflow;
+  return stats;
+}
+
+void LocalMap::add_fine_segment(const octomap::point3d& a, const octomap::point3d& b, InsertStats& stats) {
+  if (free_cells_.size() >= config_.max_free_voxels_per_insert || !tree_->computeRayKeys(a, b, ray_)) return;
+  for (const octomap::OcTreeKey& key : ray_) {
+    const std::uint64_t pk = pack(key);
+    if (endpoint_set_.contains(pk)) continue;
+    if (free_set_.insert(pk)) {
+      free_cells_.push_back(key);
+      if (free_cells_.size() >= config_.max_free_voxels_per_insert) {
+        if (stats.status == InsertStatus::kOk) stats.status = InsertStatus::kFreeSetFull;
+        return;
+      }
+    }
+  }
+}
+
+void LocalMap::insert_chunk(const octomap::point3d& o, std::span<const MapPoint> points, InsertStats& stats) {
+  endpoint_set_.clear();
+  free_set_.clear();
+  endpoints_.clear();
+  free_cells_.clear();
+  const Eigen::Vector3d lo_w = window_min() - anchor_;
+  const Eigen::Vector3d hi_w = window_max() - anchor_;
+  const double max_range_sq = config_.max_range_m * config_.max_range_m;
+  const double coarse_margin = kCoarseMarginCells * config_.coarse_resolution_m;
+  const Eigen::Vector3d oe(o.x(), o.y(), o.z());
+  const auto map_point = [&](const MapPoint& p) {
+    return octomap::point3d(static_cast<float>(p.x_m - anchor_.x()), static_cast<float>(p.y_m - anchor_.y()), static_cast<float>(p.z_m - anchor_.z()));
+  };
+  const auto inside = [&](const octomap::point3d& p) {
+    for (int a = 0; a < 3; ++a)
+      if (p(a) < lo_w(a) || p(a) >= hi_w(a)) return false;
+    return true;
+  };
+
+  // Occupied endpoints first, so that free rays of the same scan skip them.
+  for (const MapPoint& mp : points) {
+    if (mp.kind != PointKind::kReturn) continue;
+    const octomap::point3d p = map_point(mp);
+    if ((p - o).norm_sq() > max_range_sq || !inside(p)) continue;
+    octomap::OcTreeKey key;
+    if (!tree_->coordToKeyChecked(p, key)) continue;
+    if (endpoint_set_.insert(pack(key))) endpoints_.push_back(key);
+  }
+
+  const std::size_t stride = static_cast<std::size_t>(std::max(1, config_.free_ray_stride));
+  for (std::size_t i = 0; i < points.size(); i += stride) {
+    const octomap::point3d d = map_point(points[i]) - o;
+    const double len = d.norm();
+    if (len < config_.resolution_m) continue;
+    double t = std::min(len, config_.free_range_m) / len;
+    // Clip to the window box (slab test from an origin inside it).
+    for (int a = 0; a < 3; ++a) {
+      if (d(a) > 0) t = std::min(t, (hi_w(a) - kClipEpsilonM - o(a)) / d(a));
+      if (d(a) < 0) t = std::min(t, (lo_w(a) + kClipEpsilonM - o(a)) / d(a));
+    }
+    if (t <= 0) continue;
+    const double free_len = t * len;
+    // A surface (return or water) at the end of the free part: stop the coarse
+    // ray short of it and carve its last metres in the fine tree.
+    const bool surface = points[i].kind != PointKind::kNoReturn && len <= config_.max_range_m && free_len >= len - 1e-6;
+    const Eigen::Vector3d de(d.x() / len, d.y() / len, d.z() / len);
+    ++stats.free_rays;
+    const double coarse_len = surface ? free_len - coarse_margin : free_len;
+    if (coarse_len > 0) stats.coarse_cells += coarse_.mark_segment(oe, oe + coarse_len * de);
+    const double near_len = std::min(free_len, config_.fine_free_range_m);
+    const auto at = [&](double s) { return o + d * static_cast<float>(s / len); };
+    if (near_len > 0) add_fine_segment(o, at(near_len), stats);
+    if (surface) {
+      const double tail_start = std::max(near_len, free_len - config_.fine_tail_m);
+      if (tail_start < free_len) add_fine_segment(at(tail_start), at(free_len), stats);
+    }
+  }
+
+  // Endpoints, then free cells, while the pool has room for a worst-case update.
+  std::size_t applied_endpoints = 0;
+  std::size_t applied_free = 0;
+  for (const octomap::OcTreeKey& key : endpoints_) {
+    if (!pool_headroom()) break;
+    tree_->updateNode(key, true, true);
+    ++applied_endpoints;
+  }
+  if (applied_endpoints == endpoints_.size()) {
+    for (const octomap::OcTreeKey& key : free_cells_) {
+      if (!pool_headroom()) break;
+      tree_->updateNode(key, false, true);
+      ++applied_free;
+    }
+  }
+  const std::size_t skipped = (endpoints_.size() - applied_endpoints) + (free_cells_.size() - applied_free);
+  if (skipped > 0) {
+    stats.skipped_updates += skipped;
+    stats.status = InsertStatus::kBudgetFull;
+  }
+  endpoints_.resize(applied_endpoints);
+  free_cells_.resize(applied_free);
+  update_inner_nodes();
+  stats.endpoints += endpoints_.size();
+  stats.free_cells += free_cells_.size();
+}
+
+// The leaf updates ran lazily; fix the inner nodes (max of children, which the
+// FCL traversal relies on) once per insert, bottom-up over the touched
+// branches only, pruning collapsible ones on the way.
+void LocalMap::update_inner_nodes() {
+  level_a_.clear();
+  level_a_.insert(level_a_.end(), free_cells_.begin(), free_cells_.end());
+  level_a_.insert(level_a_.end(), endpoints_.begin(), endpoints_.end());
+  for (unsigned depth = kTreeDepth - 1; depth >= 1; --depth) {
+    const auto mask = static_cast<octomap::key_type>(~((1u << (kTreeDepth - depth)) - 1u));
+    free_set_.clear();
+    level_b_.clear();
+    for (const octomap::OcTreeKey& k : level_a_) {
+      const octomap::OcTreeKey parent(k[0] & mask, k[1] & mask, k[2] & mask);
+      if (free_set_.insert(pack(parent))) level_b_.push_back(parent);
+    }
+    for (const octomap::OcTreeKey& k : level_b_) {
+      octomap::OcTreeNode* node = tree_->search(k, depth);
+      if (node == nullptr || !tree_->nodeHasChildren(node)) continue;
+      if (!tree_->pruneNode(node)) node->updateOccupancyChildren();
+    }
+    std::swap(level_a_, level_b_);
+  }
+  octomap::OcTreeNode* root = tree_->getRoot();
+  if (root != nullptr && tree_->nodeHasChildren(root)) root->updateOccupancyChildren();
+}
+
+void LocalMap::set_cell(const Eigen::Vector3d& point_m, bool occupied) {
+  runtime::PoolScope scope(*pool_);
+  if (!anchored_) recentre(point_m, true);
+  octomap::OcTreeKey key;
+  if (!in_window(point_m) || !tree_->coordToKeyChecked(to_map(point_m), key)) return;
+  tree_->setNodeValue(key, occupied ? tree_->getClampingThresMaxLog() : tree_->getClampingThresMinLog(), true);
+  if (free_cells_.size() < config_.max_free_voxels_per_insert) free_cells_.push_back(key);
+  if (free_cells_.size() == config_.max_free_voxels_per_insert) commit();
+}
+
+void LocalMap::commit() {
+  runtime::PoolScope scope(*pool_);
+  endpoints_.clear();
+  update_inner_nodes();
+  free_cells_.clear();
+}
+
+CellState LocalMap::fine_state(const Eigen::Vector3d& point_m) const {
+  if (!anchored_ || !in_window(point_m)) return CellState::kUnknown;
+  const octomap::OcTreeNode* node = tree_->search(to_map(point_m));
+  if (node == nullptr) return CellState::kUnknown;
+  return tree_->isNodeOccupied(node) ? CellState::kOccupied : CellState::kFree;
+}
+
+bool LocalMap::coarse_free(const Eigen::Vector3d& point_m) const {
+  return anchored_ && in_window(point_m) && coarse_.free(coarse_.cell_of(point_m - anchor_));
+}
+
+CellState LocalMap::state(const Eigen::Vector3d& point_m) const {
+  const CellState fine = fine_state(point_m);
+  if (fine != CellState::kUnknown) return fine;
+  return coarse_free(point_m) ? CellState::kFree : CellState::kUnknown;
+}
+
+namespace {
+constexpr double kSectorRad = 2.0 * M_PI / kSectorCount;
+constexpr double kFastAtanPadRad = 1e-4;  // > the error of fast_atan2 (~1e-5 rad): spans are padded by it
+
+// atan2 to ~1e-5 rad (odd minimax polynomial on [0, 1] plus octant folding).
+double fast_atan2(double y, double x) {
+  const double ax = std::abs(x);
+  const double ay = std::abs(y);
+  const double mx = std::max(ax, ay);
+  if (mx == 0) return 0;
+  const double a = std::min(ax, ay) / mx;
+  const double s = a * a;
+  double r = ((((-0.0117212 * s + 0.05265332) * s - 0.11643287) * s + 0.19354346) * s - 0.33262347) * s * a + 0.99997726 * a;
+  if (ay > ax) r = M_PI_2 - r;
+  if (x < 0) r = M_PI - r;
+  return y < 0 ? -r : r;
+}
+
+// Branch-and-bound over the occupied branches (inner nodes hold the max of
+// their children, so a non-occupied inner node has no occupied leaf below).
+struct SectorSearch {
+  const octomap::OcTree* tree;
+  Eigen::Vector3d o;  // map frame
+  double res;
+  double range;
+  double band_tan;
+  std::array<float, kSectorCount>* best;
+
+  static int sector_of(double az) {
+    int s = static_cast<int>(std::floor(az / kSectorRad));
+    s %= static_cast<int>(kSectorCount);
+    return s < 0 ? s + static_cast<int>(kSectorCount) : s;
+  }
+  // Sectors the box's footprint covers: [first, first + count) mod 72.
+  void sector_span(const Eigen::Vector3d& lo, const Eigen::Vector3d& hi, int& first, int& count) const {
+    const double x0 = lo.x() - o.x(), x1 = hi.x() - o.x(), y0 = lo.y() - o.y(), y1 = hi.y() - o.y();
+    if (x0 <= 0 && x1 >= 0 && y0 <= 0 && y1 >= 0) {
+      first = 0;
+      count = static_cast<int>(kSectorCount);
+      return;
+    }
+    const double ac = fast_atan2(0.5 * (y0 + y1), 0.5 * (x0 + x1));
+    double dmin = 0;
+    double dmax = 0;
+    for (const double x : {x0, x1})
+      for (const double y : {y0, y1}) {
+        double da = fast_atan2(y, x) - ac;
+        if (da > M_PI) da -= 2 * M_PI;
+        if (da < -M_PI) da += 2 * M_PI;
+        dmin = std::min(dmin, da);
+        dmax = std::max(dmax, da);
+      }
+    first = sector_of(ac + dmin - kFastAtanPadRad);
+    const int last = sector_of(ac + dmax + kFastAtanPadRad);
+    count = (last - first + static_cast<int>(kSectorCount)) % static_cast<int>(kSectorCount) + 1;
+  }
+  void visit(const octomap::OcTreeNode* node, const std::array<unsigned, 3>& k0, unsigned span, double dist) {
+    if (node->getLogOdds() <= tree->getOccupancyThresLog()) return;  // no occupied leaf below
+    Eigen::Vector3d lo;
+    for (int i = 0; i < 3; ++i) lo(i) = (static_cast<double>(k0[i]) - kKeyCentre) * res;
+    const Eigen::Vector3d hi = lo + Eigen::Vector3d::Constant(span * res);
+    // Vertical band at the box's farthest horizontal distance (conservative).
+    const double hx = std::max(std::abs(lo.x() - o.x()), std::abs(hi.x() - o.x()));
+    const double hy = std::max(std::abs(lo.y() - o.y()), std::abs(hi.y() - o.y()));
+    const double band = kSectorHalfHeightM + std::hypot(hx, hy) * band_tan;
+    if (lo.z() - o.z() > band || hi.z() - o.z() < -band) return;
+    int first = 0;
+    int count = 0;
+    sector_span(lo, hi, first, count);
+    float worst = 0;
+    for (int k = 0; k < count; ++k) worst = std::max(worst, (*best)[(first + k) % kSectorCount]);
+    if (dist >= worst) return;
+    if (!tree->nodeHasChildren(node)) {
+      for (int k = 0; k < count; ++k) {
+        float& b = (*best)[(first + k) % kSectorCount];
+        b = std::min(b, static_cast<float>(dist));
+      }
+      return;
+    }
+    const unsigned half = span / 2;
+    std::array<std::pair<double, unsigned>, 8> order{};
+    std::size_t n = 0;
+    for (unsigned i = 0; i < 8; ++i) {
+      if (!tree->nodeChildExists(node, i)) continue;
+      Eigen::Vector3d clo;
+      for (int ax = 0; ax < 3; ++ax) clo(ax) = lo(ax) + (((i >> ax) & 1u) ? half * res : 0.0);
+      const Eigen::Vector3d chi = clo + Eigen::Vector3d::Constant(half * res);
+      const double d = (o - o.cwiseMax(clo).cwiseMin(chi)).norm();
+      if (d >= range) continue;
+      order[n++] = {d, i};
+    }
+    for (std::size_t i = 1; i < n; ++i)
+      for (std::size_t j = i; j > 0 && order[j - 1].first > order[j].first; --j) std::swap(order[j - 1], order[j]);
+    for (std::size_t k = 0; k < n; ++k) {
+      const unsigned i = order[k].second;
+      const std::array<unsigned, 3> c = {k0[0] + ((i & 1u) ? half : 0), k0[1] + ((i & 2u) ? half : 0), k0[2] + ((i & 4u) ? half : 0)};
+      visit(tree->getNodeChild(node, i), c, half, order[k].first);
+    }
+  }
+};
+}  // namespace
+
+void LocalMap::sector_distances(const Eigen::Vector3d& origin_m, double max_range_m, SectorDistances& out) const {
+  const auto range = static_cast<float>(max_range_m);
+  out.occupied_m.fill(range);
+  out.unknown_m.fill(range);
+  if (!anchored_) {
+    out.unknown_m.fill(0.0f);
+    return;
+  }
+  const Eigen::Vector3d o = origin_m - anchor_;
+  const Eigen::Vector3d lo_w = window_min() - anchor_;
+  const Eigen::Vector3d hi_w = window_max() - anchor_;
+
+  // Occupied: every occupied leaf overlapping a sector's volume, once.
+  if (const octomap::OcTreeNode* root = tree_->getRoot()) {
+    SectorSearch search{tree_.get(), o, config_.resolution_m, max_range_m, std::tan(kSectorElevationRad), &out.occupied_m};
+    search.visit(root, {0, 0, 0}, 1u << kTreeDepth, 0.0);
+  }
+
+  // Unknown: march edge and centre rays over the coarse map (DDA); in a coarse
+  // cell that is not free, sample the fine tree every resolution_m.
+  const double cell = coarse_.cell_m();
+  const double res = config_.resolution_m;
+  for (std::size_t e = 0; e < 2 * kSectorCount; ++e) {
+    const double az = 0.5 * static_cast<double>(e) * kSectorRad;  // even e: an edge, odd: a centre
+    for (const double el : kUnknownRayElevationsRad) {
+      const Eigen::Vector3d d(std::cos(el) * std::cos(az), std::cos(el) * std::sin(az), std::sin(el));
+      // Range limited by the window (outside is unknown).
+      double t_end = max_range_m;
+      for (int a = 0; a < 3; ++a) {
+        if (d(a) > 1e-12) t_end = std::min(t_end, (hi_w(a) - o(a)) / d(a));
+        if (d(a) < -1e-12) t_end = std::min(t_end, (lo_w(a) - o(a)) / d(a));
+      }
+      t_end = std::max(0.0, t_end);
+      double unknown = t_end < max_range_m ? t_end : max_range_m;
+      // DDA over coarse cells, in cell units.
+      const Eigen::Vector3d a = o / cell;
+      Eigen::Vector3i c(static_cast<int>(std::floor(a.x())), static_cast<int>(std::floor(a.y())), static_cast<int>(std::floor(a.z())));
+      Eigen::Vector3i step;
+      Eigen::Vector3d t_max;
+      Eigen::Vector3d t_delta;
+      for (int i = 0; i < 3; ++i) {
+        if (d(i) > 1e-12) {
+          step(i) = 1, t_delta(i) = cell / d(i), t_max(i) = (c(i) + 1 - a(i)) * cell / d(i);
+        } else if (d(i) < -1e-12) {
+          step(i) = -1, t_delta(i) = -cell / d(i), t_max(i) = (c(i) - a(i)) * cell / d(i);
+        } else {
+          step(i) = 0, t_delta(i) = std::numeric_limits<double>::infinity(), t_max(i) = std::numeric_limits<double>::infinity();
+        }
+      }
+      double t_in = 0;
+      bool done = false;
+      while (!done && t_in < t_end) {
+        int ax = 0;
+        if (t_max(1) < t_max(ax)) ax = 1;
+        if (t_max(2) < t_max(ax)) ax = 2;
+        const double t_out = std::min(t_max(ax), t_end);
+        if (!coarse_.free(c)) {
+          for (double t = t_in + 0.5 * std::min(res, t_out - t_in); t < t_out; t += res) {
+            const Eigen::Vector3d p = o + t * d;
+            const octomap::OcTreeNode* node = tree_->search(static_cast<float>(p.x()), static_cast<float>(p.y()), static_cast<float>(p.z()));
+            if (node == nullptr) {
+              unknown = std::min(unknown, std::max(0.0, t - 0.5 * res));
+              done = true;
+              break;
+            }
+            if (tree_->isNodeOccupied(node)) {  // blocked: what lies beyond does not count
+              done = true;
+              break;
+            }
+          }
+        }
+        t_in = t_out;
+        c(ax) += step(ax);
+        t_max(ax) += t_delta(ax);
+      }
+      const auto u = static_cast<float>(unknown);
+      // Edge ray e/2 bounds sectors e/2 - 1 and e/2; a centre ray its own sector.
+      const std::size_t s = e / 2;
+      out.unknown_m[s] = std::min(out.unknown_m[s], u);
+      if (e % 2 == 0) {
+        const std::size_t prev = (s + kSectorCount - 1) % kSectorCount;
+        out.unknown_m[prev] = std::min(out.unknown_m[prev], u);
+      }
+    }
+  }
+}
+
+}  // namespace rivermap::velocity_limits

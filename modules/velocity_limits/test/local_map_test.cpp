@@ -1,0 +1,240 @@
+#include "modules/velocity_limits/local_map.hpp"
+
+#include <gtest/gtest.h>
+
+#include <vector>
+
+#include "modules/velocity_limits/test/scan_fixture.hpp"
+#include "tests/support/alloc_counter.hpp"
+
+namespace rivermap::velocity_limits {
+namespace {
+
+using Eigen::Vector3d;
+
+LocalMapConfig small_config() {
+  LocalMapConfig c;
+  c.budget_bytes = 64u << 20;
+  c.max_points_per_insert = 4096;
+  return c;
+}
+
+// Nodes in the tree (walked) == 16-byte blocks in use; arrays == 64-byte blocks: no leak.
+void expect_pool_matches_tree(const LocalMap& map) {
+  std::size_t nodes = 0;
+  std::size_t arrays = 0;
+  const octomap::OcTree& t = map.tree();
+  for (auto it = t.begin_tree(), end = t.end_tree(); it != end; ++it) {
+    ++nodes;
+    if (t.nodeHasChildren(&*it)) ++arrays;
+  }
+  EXPECT_EQ(nodes, map.pool().in_use(0));
+  EXPECT_EQ(arrays, map.pool().in_use(2));
+  EXPECT_EQ(nodes, map.node_count());
+}
+
+TEST(LocalMap, ReturnIsOccupiedRayIsFreeBeyondIsUnknown) {
+  LocalMap map(small_config());
+  const Vector3d o(0, 0, 0);
+  std::vector<MapPoint> pts = {{5.0f, 0.05f, 0.05f, PointKind::kReturn}};
+  const InsertStats st = map.insert_scan(o, pts);
+  EXPECT_EQ(st.endpoints, 1u);
+  EXPECT_EQ(map.state({5.0, 0.05, 0.05}), CellState::kOccupied);
+  EXPECT_EQ(map.state({2.5, 0.05, 0.05}), CellState::kFree);
+  EXPECT_EQ(map.state({6.0, 0.05, 0.05}), CellState::kUnknown);
+  EXPECT_EQ(map.state({2.5, 3.0, 0.05}), CellState::kUnknown);
+  expect_pool_matches_tree(map);
+}
+
+TEST(LocalMap, WaterAndNoReturnOnlyClear) {
+  LocalMap map(small_config());
+  std::vector<MapPoint> pts = {{4.0f, 0.05f, -2.0f, PointKind::kWater}, {0.05f, 6.0f, 0.05f, PointKind::kNoReturn}};
+  map.insert_scan({0, 0, 0}, pts);
+  EXPECT_NE(map.state({4.0, 0.05, -2.0}), CellState::kOccupied);
+  EXPECT_EQ(map.state({2.0, 0.05, -1.0}), CellState::kFree);
+  EXPECT_EQ(map.state({0.05, 3.0, 0.05}), CellState::kFree);
+  EXPECT_NE(map.state({0.05, 6.0, 0.05}), CellState::kOccupied);
+}
+
+TEST(LocalMap, FreeRaysAreTruncated) {
+  LocalMapConfig c = small_config();
+  c.free_range_m = 3.0;
+  LocalMap map(c);
+  std::vector<MapPoint> pts = {{10.0f, 0.05f, 0.05f, PointKind::kReturn}};
+  map.insert_scan({0, 0, 0}, pts);
+  EXPECT_EQ(map.state({2.0, 0.05, 0.05}), CellState::kFree);
+  EXPECT_EQ(map.state({6.0, 0.05, 0.05}), CellState::kUnknown);
+  EXPECT_EQ(map.state({10.0, 0.05, 0.05}), CellState::kOccupied);
+}
+
+TEST(LocalMap, ThinBranchSurvivesBeamsPassingNextToIt) {
+  // A 3 cm vertical branch at x = 6.02, y in [0.03, 0.06] inside voxel
+  // [6.0, 6.1) x [0.0, 0.1): a few beams hit it, the neighbours pass the same
+  // voxel and end on a wall at 12 m, from several scans and origins.
+  LocalMapConfig c = small_config();
+  c.free_range_m = 20.0;
+  LocalMap map(c);
+  const Vector3d branch_voxel(6.05, 0.05, 0.05);
+  for (int scan = 0; scan < 20; ++scan) {
+    const Vector3d o(0.0, -0.3 + 0.03 * scan, 0.05);
+    std::vector<MapPoint> pts;
+    for (int b = -40; b <= 40; ++b) {
+      const double ang = b * 0.25 * M_PI / 180.0;
+      const Vector3d d(std::cos(ang), std::sin(ang), 0);
+      const double t_branch = (6.02 - o.x()) / d.x();
+      const double y_at = o.y() + t_branch * d.y();
+      const bool hits = y_at >= 0.03 && y_at <= 0.06;
+      const Vector3d p = hits ? Vector3d(o + t_branch * d) : Vector3d(o + (12.0 - o.x()) / d.x() * d);
+      pts.push_back({static_cast<float>(p.x()), static_cast<float>(p.y()), static_cast<float>(p.z()), PointKind::kReturn});
+    }
+    map.insert_scan(o, pts);
+    if (scan == 0) {
+      EXPECT_EQ(map.state(branch_voxel), CellState::kOccupied);
+    }
+  }
+  EXPECT_EQ(map.state(branch_voxel), CellState::kOccupied);
+  EXPECT_EQ(map.state({3.0, 0.05, 0.05}), CellState::kFree);
+}
+
+TEST(LocalMap, RecentreEvictsOutsideTheWindowWithoutLeaks) {
+  LocalMapConfig c = small_config();
+  LocalMap map(c);
+  test::World world;
+  std::vector<MapPoint> scan;
+  for (int i = 0; i < 40; ++i) {
+    test::make_scan(world, {0, 0, 0}, i * M_PI / 40, scan);
+    map.insert_scan({0, 0, 0}, scan);
+  }
+  const std::size_t before = map.node_count();
+  EXPECT_EQ(map.state({0.5, 0.05, 0.05}), CellState::kFree);
+  expect_pool_matches_tree(map);
+  EXPECT_FALSE(map.recentre({3, 0, 0}));  // within shift_m
+  EXPECT_TRUE(map.recentre({40, 0, 0}));
+  EXPECT_GT(map.last_evicted_nodes(), 0u);
+  EXPECT_LT(map.node_count(), before);
+  EXPECT_EQ(map.state({0.5, 0.05, 0.05}), CellState::kUnknown);  // now outside the window
+  expect_pool_matches_tree(map);
+  map.recentre({200, 0, 0});
+  EXPECT_EQ(map.node_count(), 0u);
+  expect_pool_matches_tree(map);
+}
+
+TEST(LocalMap, SteadyStateInsertAndQueriesDoNotTouchTheHeap) {
+  LocalMap map(small_config());
+  test::World world;
+  std::vector<MapPoint> scan;
+  scan.reserve(test::kBeams);
+  SectorDistances sectors;
+  for (int i = 0; i < 80; ++i) {  // warm-up: two sweeps while moving
+    const Vector3d o(0.1 * i, 0, 0);
+    test::make_scan(world, o, i * M_PI / 40, scan);
+    map.recentre(o);
+    map.insert_scan(o, scan);
+  }
+  std::uint64_t heap = 0;
+  for (int i = 80; i < 160; ++i) {
+    const Vector3d o(0.1 * i, 0, 0);
+    test::make_scan(world, o, i * M_PI / 40, scan);
+    rivermap::test::AllocationScope count;
+    map.recentre(o);
+    const InsertStats st = map.insert_scan(o, scan);
+    (void)map.state(o);
+    map.sector_distances(o, 30.0, sectors);
+    heap += count.allocations();
+    EXPECT_NE(st.status, InsertStatus::kPoolOverflow);
+  }
+  EXPECT_EQ(heap, 0u);
+  EXPECT_GT(map.pool().in_use(0), 0u);
+  EXPECT_EQ(map.pool().overflow_count(), 0u);
+}
+
+TEST(LocalMap, BudgetShrinksTheWindowBeforeThePoolRunsOut) {
+  LocalMapConfig c = small_config();
+  c.budget_bytes = 1u << 20;  // ~24 k nodes
+  c.free_range_m = 30.0;
+  LocalMap map(c);
+  test::World world;
+  std::vector<MapPoint> scan;
+  bool shrunk = false;
+  for (int i = 0; i < 80; ++i) {
+    test::make_scan(world, {0, 0, 0}, i * M_PI / 40, scan);
+    const InsertStats st = map.insert_scan({0, 0, 0}, scan);
+    shrunk = shrunk || st.status == InsertStatus::kWindowShrunk;
+  }
+  EXPECT_TRUE(shrunk);
+  EXPECT_LT(map.half_extent_m(), c.half_extent_m);
+  expect_pool_matches_tree(map);
+}
+
+TEST(LocalMap, SectorDistancesSeeTheWallAndTheUnknown) {
+  LocalMapConfig c = small_config();
+  c.free_range_m = 30.0;
+  LocalMap map(c);
+  // A wall at x = 8 m seen by a dense fan around +x; everything else unobserved.
+  std::vector<MapPoint> pts;
+  for (int b = -200; b <= 200; ++b)
+    for (int e = -20; e <= 20; ++e) {
+      const double az = b * 0.001;
+      const double el = e * 0.01;
+      pts.push_back({8.0f, static_cast<float>(8.0 * std::tan(az)), static_cast<float>(8.0 * std::tan(el) + 0.05), PointKind::kReturn});
+    }
+  map.insert_scan({0, 0, 0.05}, pts);
+  SectorDistances s;
+  map.sector_distances({0, 0, 0.05}, 30.0, s);
+  EXPECT_NEAR(s.occupied_m[0], 8.0, 0.2);  // sector 0 = [0, 5) deg
+  EXPECT_NEAR(s.occupied_m[kSectorCount - 1], 8.0, 0.2);
+  EXPECT_FLOAT_EQ(s.occupied_m[36], 30.0f);  // behind: nothing seen
+  EXPECT_LT(s.unknown_m[36], 0.2f);
+}
+
+TEST(LocalMap, CoarseFreeSpaceReachesTheFreeRangeFineOnlyNearby) {
+  LocalMap map(small_config());  // free_range_m 30, fine_free_range_m 3
+  std::vector<MapPoint> pts = {{29.0f, 0.05f, 0.05f, PointKind::kNoReturn}, {0.05f, 20.0f, 0.05f, PointKind::kReturn}};
+  map.insert_scan({0, 0, 0.05}, pts);
+  EXPECT_EQ(map.state({1.0, 0.05, 0.05}), CellState::kFree);
+  EXPECT_EQ(map.fine_state({1.0, 0.05, 0.05}), CellState::kFree);
+  EXPECT_EQ(map.state({20.0, 0.05, 0.05}), CellState::kFree);  // coarse
+  EXPECT_EQ(map.fine_state({20.0, 0.05, 0.05}), CellState::kUnknown);
+  EXPECT_EQ(map.state({0.05, 15.0, 0.05}), CellState::kFree);
+  EXPECT_EQ(map.state({0.05, 19.5, 0.05}), CellState::kFree);  // fine tail before the return
+  EXPECT_EQ(map.state({0.05, 20.05, 0.05}), CellState::kOccupied);
+  EXPECT_EQ(map.state({0.05, 20.5, 0.05}), CellState::kUnknown);
+  EXPECT_FALSE(map.coarse_free({0.05, 20.05, 0.05}));  // the return's coarse cell is not claimed free
+}
+
+TEST(LocalMap, SectorDistancesSeeThinObstaclesBetweenRays) {
+  LocalMap map(small_config());
+  map.recentre({0, 0, 0}, true);
+  // One 0.1 m voxel per sector at 10 m, at the sector's centre and near an edge.
+  constexpr double kSector = 2 * M_PI / kSectorCount;
+  for (const auto& [s, frac] : {std::pair{10, 0.5}, std::pair{20, 0.1}, std::pair{40, 0.9}}) {
+    const double az = (s + frac) * kSector;
+    map.set_cell({10.0 * std::cos(az), 10.0 * std::sin(az), 0.05}, true);
+  }
+  map.commit();
+  SectorDistances d;
+  map.sector_distances({0, 0, 0.05}, 30.0, d);
+  EXPECT_NEAR(d.occupied_m[10], 10.0, 0.15);
+  EXPECT_NEAR(d.occupied_m[20], 10.0, 0.15);
+  EXPECT_NEAR(d.occupied_m[40], 10.0, 0.15);
+  EXPECT_FLOAT_EQ(d.occupied_m[30], 30.0f);
+  for (std::size_t s = 0; s < kSectorCount; ++s) EXPECT_LT(d.unknown_m[s], 0.2f) << s;  // nothing observed free
+}
+
+TEST(LocalMap, TinyBudgetNeverOverflowsThePool) {
+  LocalMapConfig c = small_config();
+  c.budget_bytes = 1u << 20;
+  LocalMap map(c);
+  test::World world;
+  std::vector<MapPoint> scan;
+  for (int i = 0; i < 40; ++i) {
+    test::make_scan(world, {0.5 * i, 0, 0}, i * M_PI / 40, scan);
+    map.recentre({0.5 * i, 0, 0});
+    EXPECT_NE(map.insert_scan({0.5 * i, 0, 0}, scan).status, InsertStatus::kPoolOverflow);
+  }
+  EXPECT_EQ(map.pool().overflow_count(), 0u);
+  expect_pool_matches_tree(map);
+}
+
+}  // namespace
+}  // namespace rivermap::velocity_limits
