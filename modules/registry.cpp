@@ -1,6 +1,7 @@
 #include "modules/registry.hpp"
 
 #include "modules/laser_registration/laser_registration.hpp"
+#include "modules/river_segmentation/river_segmentation.hpp"
 #include "modules/sensor_watchdog/sensor_watchdog.hpp"
 
 namespace rivermap::modules {
@@ -9,6 +10,7 @@ std::vector<std::unique_ptr<runtime::Module>> make_module_graph() {
   std::vector<std::unique_ptr<runtime::Module>> graph;
   graph.push_back(std::make_unique<SensorWatchdog>());
   graph.push_back(std::make_unique<LaserRegistration>());
+  graph.push_back(std::make_unique<RiverSegmentation>());
   return graph;
 }
 
