@@ -206,12 +206,16 @@ TEST(Cli, RealtimeRunsTheModulesOnTheirThreadsOverDds) {
   // The player put every input the watchdog consumes on DDS...
   EXPECT_EQ(json_number(json, "\"inputs_delivered\": "), expected) << json;
   EXPECT_NE(json.find("rt/system/health"), std::string::npos) << json;
-  // ...and the watchdog, on its thread, stepped once per message received
-  // plus its 10 Hz checks over ~21.5 s. Best-effort sensor topics may lose a
-  // few samples on a loaded machine (sanitizers).
-  const long steps = json_number(json, "\"sensor_watchdog\", \"state\": \"stopped\", \"steps\": ");
-  EXPECT_GE(steps, expected * 98 / 100) << json;
-  EXPECT_LE(steps, expected + 220) << json;
+  // ...and the watchdog, on its thread, stepped once per message it takes
+  // (laser, encoder, IMU, GPS, altimeter) plus its 10 Hz checks over ~21.5 s,
+  // as in the deterministic replay. Best-effort sensor topics may lose a few
+  // samples on a loaded machine (sanitizers).
+  const std::string watchdog = "\"sensor_watchdog\", \"state\": \"stopped\", \"steps\": ";
+  const long ref_steps = json_number(slurp(tmpdir() + "/ref/summary.json"), watchdog);
+  ASSERT_GT(ref_steps, 4000);
+  const long steps = json_number(json, watchdog);
+  EXPECT_GE(steps, ref_steps * 98 / 100) << json;
+  EXPECT_LE(steps, ref_steps + 20) << json;
   EXPECT_EQ(rivermap("run --realtime --no-dds").code, rivermap::cli::kExitUsage);
   EXPECT_EQ(rivermap("run --realtime --speed 2").code, rivermap::cli::kExitUsage);
 }

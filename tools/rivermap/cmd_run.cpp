@@ -472,6 +472,15 @@ int cmd_run(const std::vector<std::string>& args) {
     }
   }
   const bool tty = stderr_is_terminal();
+  // Usage errors before any work (the default mission may have to be generated).
+  if (realtime && !use_dds) {
+    std::fprintf(stderr, "rivermap run: --realtime runs the modules over DDS; it cannot take --no-dds\n");
+    return kExitUsage;
+  }
+  if (realtime && speed > 0.0) {
+    std::fprintf(stderr, "rivermap run: --realtime runs at 1x; it cannot take --speed\n");
+    return kExitUsage;
+  }
 
   Result<config::Config> cfg = config_path.empty() ? Result<config::Config>(config::Config::empty())
                                                    : config::Config::load_file(config_path);
@@ -502,17 +511,7 @@ int cmd_run(const std::vector<std::string>& args) {
   std::vector<std::unique_ptr<runtime::Module>> graph = modules::make_module_graph();
   if (Status st = make_dirs(out_dir); !st) return fail("run", st);
   RunContext rc{*cfg, input, input_path, out_dir, tty};
-  if (realtime) {
-    if (!use_dds) {
-      std::fprintf(stderr, "rivermap run: --realtime runs the modules over DDS; it cannot take --no-dds\n");
-      return kExitUsage;
-    }
-    if (speed > 0.0) {
-      std::fprintf(stderr, "rivermap run: --realtime runs at 1x; it cannot take --speed\n");
-      return kExitUsage;
-    }
-    return run_flight(rc, graph, *dds_opts);
-  }
+  if (realtime) return run_flight(rc, graph, *dds_opts);
   return run_replay(rc, graph, use_dds ? &*dds_opts : nullptr, speed);
 }
 
