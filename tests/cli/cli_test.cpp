@@ -121,6 +121,8 @@ TEST(Cli, InfoShowsEverySensorAtItsRate) {
   EXPECT_NE(info.out.find("metadata:  rivermap.sim"), std::string::npos) << info.out;
   EXPECT_NE(info.out.find("camera_rate_hz: 1\n"), std::string::npos) << info.out;
   EXPECT_NE(info.out.find("below the Bumblebee2's 15 Hz"), std::string::npos) << info.out;
+  // GPS outages under the canopy and at the bridge are counted.
+  EXPECT_NE(info.out.find(" outages, longest "), std::string::npos) << info.out;
   EXPECT_FALSE(info_line(info.out, "rt/sensors/stereo/left/camera_info").empty()) << info.out;
   EXPECT_FALSE(info_line(info.out, "rt/gt/canopy_grid").empty()) << info.out;
 }

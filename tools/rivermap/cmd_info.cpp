@@ -3,6 +3,9 @@
 #include <string>
 #include <vector>
 
+#include <algorithm>
+
+#include "idl/topics.hpp"
 #include "platform/mcap/mcap.hpp"
 #include "tools/rivermap/cli.hpp"
 
@@ -46,8 +49,31 @@ int cmd_info(const std::vector<std::string>& args) {
     std::uint64_t count = 0, first = 0, last = 0;
   };
   std::vector<Span> spans;
+  // GPS outages: the receiver keeps reporting, with fix type NONE.
+  std::uint16_t gps_channel = 0;
+  for (const mcap::ChannelInfo& ch : reader.channels()) {
+    if (ch.topic == msgs::topic_info(msgs::TopicId::gps).name) gps_channel = ch.id;
+  }
+  struct Outages {
+    std::uint64_t no_fix = 0, spans = 0, first_ns = 0, last_ns = 0, longest_ns = 0;
+    bool in_outage = false;
+  } gps;
+  msg::GpsFix fix;
   mcap::MessageView m;
   while (reader.next(m)) {
+    if (gps_channel != 0 && m.channel_id == gps_channel &&
+        msgs::topic_info(msgs::TopicId::gps).codec->deserialize(m.data, &fix).is_ok()) {
+      const bool none = fix.fix_type() == msg::GPS_FIX_NONE;
+      if (none) ++gps.no_fix;
+      if (none && !gps.in_outage) {
+        ++gps.spans;
+        gps.first_ns = m.log_time_ns;
+      } else if (!none && gps.in_outage) {
+        gps.longest_ns = std::max(gps.longest_ns, m.log_time_ns - gps.first_ns);
+      }
+      gps.in_outage = none;
+      gps.last_ns = m.log_time_ns;
+    }
     if (m.channel_id >= spans.size()) spans.resize(m.channel_id + 1u);
     Span& s = spans[m.channel_id];
     if (s.count == 0) s.first = m.log_time_ns;
@@ -81,6 +107,12 @@ int cmd_info(const std::vector<std::string>& args) {
   for (const mcap::MetadataRecord& md : reader.metadata()) {
     std::printf("metadata:  %s\n", md.name.c_str());
     for (const auto& [key, value] : md.entries) std::printf("  %s: %s\n", key.c_str(), value.c_str());
+  }
+  if (gps_channel != 0) {
+    if (gps.in_outage) gps.longest_ns = std::max(gps.longest_ns, gps.last_ns - gps.first_ns);
+    std::printf("gps:       %llu of the fixes without a position (fix type NONE) in %llu outages, longest %.1f s%s\n",
+                static_cast<unsigned long long>(gps.no_fix), static_cast<unsigned long long>(gps.spans),
+                static_cast<double>(gps.longest_ns) / 1e9, gps.in_outage ? " (the last one lasts to the end)" : "");
   }
   return kExitOk;
 }
