@@ -5,4 +5,4 @@ add_subdirectory(laser_registration)
 add_subdirectory(river_segmentation)
 
 # The module graph that `rivermap run` builds, in configure order.
-rivermap_library(rivermap_modules SOURCES registry.cpp DEPS rivermap_sensor_watchdog rivermap_laser_registration rivermap_river_segmentation)
+rivermap_library(rivermap_modules SOURCES registry.cpp DEPS rivermap_sensor_watchdog rivermap_laser_registration rivermap_velocity_limits rivermap_river_segmentation)

@@ -105,7 +105,7 @@ class LaserRegistration final : public runtime::Module {
       {.key = "base_translation_m", .type = config::ParamType::kDoubleList, .unit = "m",
        .default_value = "[0.15, 0, -0.10]", .min = -5, .max = 5, .min_len = 3, .max_len = 3,
        .description = "sweep base origin in FRAME_BODY_FRD (x, y, z)"},
-      {.key = "base_rotation_q", .type = config::ParamType::kDoubleList, .unit = "1", .default_value = "[1, 0, 0, 0]",
+      {.key = "base_rotation_q", .type = config::ParamType::kDoubleList, .unit = "1", .default_value = "[0.7071067811865476, 0, 0.7071067811865476, 0]",
        .min = -1, .max = 1, .min_len = 4, .max_len = 4,
        .description = "rotation body <- sweep base, unit quaternion (w, x, y, z); base x = sweep axis"},
       {.key = "stall_scans", .type = config::ParamType::kInt, .unit = "1", .default_value = "5", .min = 2,

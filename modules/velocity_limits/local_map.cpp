@@ -745,3 +745,150 @@ void LocalMap::sector_distances(const Eigen::Vector3d& origin_m, double max_rang
 }
 
 }  // namespace rivermap::velocity_limits
+
+namespace rivermap::velocity_limits {
+
+namespace {
+// Branch-and-bound over the occupied branches for the nearest occupied voxel
+// in the cone above (up) or below the origin (see VerticalDistances).
+struct ConeSearch {
+  const octomap::OcTree* tree;
+  Eigen::Vector3d o;  // map frame
+  double res;
+  double range;
+  double cot_half;  // 1 / tan(cone half angle)
+  bool up;
+  float best;
+
+  bool overlaps(const Eigen::Vector3d& lo, const Eigen::Vector3d& hi) const {
+    const double hx = std::max({lo.x() - o.x(), o.x() - hi.x(), 0.0});
+    const double hy = std::max({lo.y() - o.y(), o.y() - hi.y(), 0.0});
+    const double h = std::hypot(hx, hy);  // nearest horizontal distance of the footprint
+    const double dz = up ? hi.z() - o.z() : o.z() - lo.z();
+    return dz >= 0 && dz >= h * cot_half;
+  }
+  void visit(const octomap::OcTreeNode* node, const std::array<unsigned, 3>& k0, unsigned span, double dist) {
+    if (node->getLogOdds() <= tree->getOccupancyThresLog()) return;
+    if (dist >= best) return;
+    Eigen::Vector3d lo;
+    for (int i = 0; i < 3; ++i) lo(i) = (static_cast<double>(k0[i]) - kKeyCentre) * res;
+    const Eigen::Vector3d hi = lo + Eigen::Vector3d::Constant(span * res);
+    if (!overlaps(lo, hi)) return;
+    if (!tree->nodeHasChildren(node)) {
+      best = std::min(best, static_cast<float>(dist));
+      return;
+    }
+    const unsigned half = span / 2;
+    std::array<std::pair<double, unsigned>, 8> order{};
+    std::size_t n = 0;
+    for (unsigned i = 0; i < 8; ++i) {
+      if (!tree->nodeChildExists(node, i)) continue;
+      Eigen::Vector3d clo;
+      for (int ax = 0; ax < 3; ++ax) clo(ax) = lo(ax) + (((i >> ax) & 1u) ? half * res : 0.0);
+      const Eigen::Vector3d chi = clo + Eigen::Vector3d::Constant(half * res);
+      const double d = (o - o.cwiseMax(clo).cwiseMin(chi)).norm();
+      if (d >= range) continue;
+      order[n++] = {d, i};
+    }
+    for (std::size_t i = 1; i < n; ++i)
+      for (std::size_t j = i; j > 0 && order[j - 1].first > order[j].first; --j) std::swap(order[j - 1], order[j]);
+    for (std::size_t k = 0; k < n; ++k) {
+      const unsigned i = order[k].second;
+      const std::array<unsigned, 3> c = {k0[0] + ((i & 1u) ? half : 0), k0[1] + ((i & 2u) ? half : 0), k0[2] + ((i & 4u) ? half : 0)};
+      visit(tree->getNodeChild(node, i), c, half, order[k].first);
+    }
+  }
+};
+
+// Nearest unknown point along o + t d (map frame) before t_stop_m, or
+// unknown_end_m (the window edge when nearer than the range, else the range)
+// when every sample up to t_stop_m is known. Stops at the first occupied voxel.
+double march_unknown(const octomap::OcTree& tree, const detail::CoarseFreeGrid& coarse, double res,
+                     const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t_stop_m, double unknown_end_m) {
+  const double cell = coarse.cell_m();
+  const Eigen::Vector3d a = o / cell;
+  Eigen::Vector3i c(static_cast<int>(std::floor(a.x())), static_cast<int>(std::floor(a.y())), static_cast<int>(std::floor(a.z())));
+  Eigen::Vector3i step;
+  Eigen::Vector3d t_max;
+  Eigen::Vector3d t_delta;
+  for (int i = 0; i < 3; ++i) {
+    if (d(i) > 1e-12) {
+      step(i) = 1, t_delta(i) = cell / d(i), t_max(i) = (c(i) + 1 - a(i)) * cell / d(i);
+    } else if (d(i) < -1e-12) {
+      step(i) = -1, t_delta(i) = -cell / d(i), t_max(i) = (c(i) - a(i)) * cell / d(i);
+    } else {
+      step(i) = 0, t_delta(i) = std::numeric_limits<double>::infinity(), t_max(i) = std::numeric_limits<double>::infinity();
+    }
+  }
+  double t_in = 0;
+  while (t_in < t_stop_m) {
+    int ax = 0;
+    if (t_max(1) < t_max(ax)) ax = 1;
+    if (t_max(2) < t_max(ax)) ax = 2;
+    const double t_out = std::min(t_max(ax), t_stop_m);
+    if (!coarse.free(c)) {
+      for (double t = t_in + 0.5 * std::min(res, t_out - t_in); t < t_out; t += res) {
+        const Eigen::Vector3d p = o + t * d;
+        const octomap::OcTreeNode* node = tree.search(static_cast<float>(p.x()), static_cast<float>(p.y()), static_cast<float>(p.z()));
+        if (node == nullptr) return std::max(0.0, t - 0.5 * res);
+        if (tree.isNodeOccupied(node)) return unknown_end_m;  // blocked: beyond does not count
+      }
+    }
+    t_in = t_out;
+    c(ax) += step(ax);
+    t_max(ax) += t_delta(ax);
+  }
+  return unknown_end_m;
+}
+}  // namespace
+
+void LocalMap::vertical_distances(const Eigen::Vector3d& origin_m, double max_range_m, double cone_half_angle_rad,
+                                  double floor_z_m, VerticalDistances& out) const {
+  const auto range = static_cast<float>(max_range_m);
+  out = VerticalDistances{range, range, range, range};
+  if (!anchored_) {
+    out.up_unknown_m = out.down_unknown_m = 0.0f;
+    return;
+  }
+  const Eigen::Vector3d o = origin_m - anchor_;
+  const double cot_half = 1.0 / std::tan(cone_half_angle_rad);
+  if (const octomap::OcTreeNode* root = tree_->getRoot()) {
+    for (const bool up : {true, false}) {
+      ConeSearch search{tree_.get(), o, config_.resolution_m, max_range_m, cot_half, up, range};
+      search.visit(root, {0, 0, 0}, 1u << kTreeDepth, 0.0);
+      (up ? out.up_occupied_m : out.down_occupied_m) = search.best;
+    }
+  }
+  const Eigen::Vector3d lo_w = window_min() - anchor_;
+  const Eigen::Vector3d hi_w = window_max() - anchor_;
+  const double floor_map_z = floor_z_m - anchor_.z();
+  constexpr int kRingRays = 8;
+  for (const bool up : {true, false}) {
+    float& best = up ? out.up_unknown_m : out.down_unknown_m;
+    for (int ring = 0; ring < 3; ++ring) {
+      const double polar = 0.5 * ring * cone_half_angle_rad;
+      for (int k = 0; k < (ring == 0 ? 1 : kRingRays); ++k) {
+        const double az = 2 * M_PI * k / kRingRays;
+        const Eigen::Vector3d d(std::sin(polar) * std::cos(az), std::sin(polar) * std::sin(az), (up ? 1 : -1) * std::cos(polar));
+        double t_window = max_range_m;
+        for (int a = 0; a < 3; ++a) {
+          if (d(a) > 1e-12) t_window = std::min(t_window, (hi_w(a) - o(a)) / d(a));
+          if (d(a) < -1e-12) t_window = std::min(t_window, (lo_w(a) - o(a)) / d(a));
+        }
+        t_window = std::max(0.0, t_window);
+        double t_stop = t_window;
+        double unknown_end = t_window;  // the window edge (or the range) is unknown
+        if (!up && o.z() > floor_map_z) {
+          const double t_floor = (o.z() - floor_map_z) / -d.z();
+          if (t_floor < t_stop) t_stop = t_floor, unknown_end = max_range_m;  // the water: not unknown
+        } else if (!up) {
+          t_stop = 0, unknown_end = max_range_m;  // at or below the floor: nothing below counts
+        }
+        const double u = march_unknown(*tree_, coarse_, config_.resolution_m, o, d, t_stop, unknown_end);
+        best = std::min(best, static_cast<float>(u));
+      }
+    }
+  }
+}
+
+}  // namespace rivermap::velocity_limits

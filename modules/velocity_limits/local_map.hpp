@@ -140,6 +140,22 @@ struct SectorDistances {
   std::array<float, kSectorCount> unknown_m{};
 };
 
+// Nearest occupied / unknown straight above and below the vehicle, within a
+// cone of half angle cone_half_angle_rad about the world vertical (for the
+// up and down velocity limits). Occupied: guaranteed like the sectors (every
+// occupied voxel overlapping the cone counts; a voxel counts when its highest
+// (lowest) corner is above (below) the cone surface at its nearest horizontal
+// distance: conservative). Unknown: sampled on the axis and on rings of 8 rays
+// at half and full cone angle, up to the first occupied voxel; for the down
+// cone a ray ends, not unknown, at floor_z_m (the water plane: below it is
+// river, never an obstacle). max_range if none.
+struct VerticalDistances {
+  float up_occupied_m = 0;
+  float up_unknown_m = 0;
+  float down_occupied_m = 0;
+  float down_unknown_m = 0;
+};
+
 namespace detail {
 class MapTree;
 // Open-addressing set of packed octree keys, cleared in O(1) by a generation stamp.
@@ -253,6 +269,10 @@ class LocalMap {
   // branches of the tree; unknown: 3 x 3 rays marched over the coarse map.
   void sector_distances(const Eigen::Vector3d& origin_m, double max_range_m, SectorDistances& out) const;
   static constexpr std::array<double, 3> kUnknownRayElevationsRad = {-kSectorElevationRad, 0.0, kSectorElevationRad};
+  // See VerticalDistances (same cost class as sector_distances: one pruned
+  // descent and 2 x 17 rays).
+  void vertical_distances(const Eigen::Vector3d& origin_m, double max_range_m, double cone_half_angle_rad,
+                          double floor_z_m, VerticalDistances& out) const;
 
   const LocalMapConfig& config() const { return config_; }
   const Eigen::Vector3d& window_centre() const { return centre_; }

@@ -26,11 +26,19 @@ inline void laser_beam_body(const LaserMount& m, double sweep_rad, double mirror
 }
 
 // The nominal ("hand-measured") mount: base 15 cm ahead of and 10 cm above
-// the body origin, scan plane normal tilted 45 deg from the sweep axis.
+// the body origin, the sweep axis vertical (base +x = body up), the scan plane
+// normal tilted 45 deg from the sweep axis. Every beam then lies 45-135 deg
+// from the axis: the hatched pattern of the paper's Fig. 3 covers the full
+// 360 deg around the vehicle within +-45 deg of the horizon, where eq. 2's
+// gap holds, and the blind cones (45 deg half-angle) point straight up and
+// down. (With the axis along body +x, the blind cone would point forward.)
+inline Eigen::Quaterniond nominal_body_base_rotation() {
+  return Eigen::Quaterniond(Eigen::AngleAxisd(std::numbers::pi / 2, Eigen::Vector3d::UnitY()));
+}
 inline LaserMount nominal_laser_mount() {
   LaserMount m;
   m.t_body_base = Eigen::Vector3d(0.15, 0.0, -0.10);
-  m.q_body_base = Eigen::Quaterniond::Identity();
+  m.q_body_base = nominal_body_base_rotation();
   m.t_m = Eigen::Vector3d(0.02, 0.0, 0.04);
   m.q_m = Eigen::Quaterniond(Eigen::AngleAxisd(std::numbers::pi / 4, Eigen::Vector3d::UnitY()));
   return m;

@@ -1,6 +1,7 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <numbers>
@@ -18,8 +19,37 @@ namespace {
 
 constexpr double kPi = std::numbers::pi;
 
-TEST(LaserModel, BeamFollowsEquationOneForTheNominalMount) {
+TEST(LaserModel, NominalMountSeesAllAroundWithBlindConesUpAndDown) {
   const LaserMount m = nominal_laser_mount();
+  // base +x, the sweep axis, is body up (FRD -z).
+  EXPECT_NEAR((m.q_body_base * Eigen::Vector3d::UnitX() - Eigen::Vector3d(0, 0, -1)).norm(), 0.0, 1e-12);
+  double min_forward_rad = kPi, min_up_rad = kPi, min_down_rad = kPi, min_right_rad = kPi;
+  for (double s = 0; s < 2 * kPi; s += kPi / 180) {
+    for (double mir = -0.75 * kPi; mir <= 0.75 * kPi + 1e-9; mir += kPi / 720) {
+      Eigen::Vector3d o, d;
+      laser_beam_body(m, s, mir, o, d);
+      min_forward_rad = std::min(min_forward_rad, std::acos(std::clamp(d.x(), -1.0, 1.0)));
+      min_right_rad = std::min(min_right_rad, std::acos(std::clamp(d.y(), -1.0, 1.0)));
+      min_up_rad = std::min(min_up_rad, std::acos(std::clamp(-d.z(), -1.0, 1.0)));
+      min_down_rad = std::min(min_down_rad, std::acos(std::clamp(d.z(), -1.0, 1.0)));
+    }
+  }
+  // Forward and sideways are scanned; no beam comes closer than 45 deg to
+  // straight up (the tilt), or 60 deg to straight down (that side of the
+  // scan plane falls in the 90 deg gap behind the 270 deg field). By hand:
+  // the beam at mirror angle m makes cos = cos(m) cos(45 deg) with the axis,
+  // at most 1/sqrt(2) (m = 0, 45 deg), and -cos(135 deg) cos(45 deg) = 1/2
+  // toward the other pole (m = +-135 deg, 60 deg).
+  EXPECT_LT(min_forward_rad, 1.0 * kPi / 180);
+  EXPECT_LT(min_right_rad, 1.0 * kPi / 180);
+  EXPECT_NEAR(min_up_rad, kPi / 4, 0.01);
+  EXPECT_NEAR(min_down_rad, kPi / 3, 0.01);
+}
+
+TEST(LaserModel, BeamFollowsEquationOneForTheNominalMount) {
+  // The laser-to-base part of the nominal mount, with the base along the body.
+  LaserMount m = nominal_laser_mount();
+  m.q_body_base = Eigen::Quaterniond::Identity();
   Eigen::Vector3d o, d;
   laser_beam_body(m, 0.0, 0.0, o, d);
   // T_m tilts the laser 45 deg about base y: mirror 0 points forward-down (FRD).
