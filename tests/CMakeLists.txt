@@ -24,3 +24,8 @@ add_dependencies(safe_velocity_cli_test rivermap)
 rivermap_test(eval_cli_test SOURCES cli/eval_cli_test.cpp DEPS rivermap_record PROPERTIES TIMEOUT 120)
 target_compile_definitions(eval_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>")
 add_dependencies(eval_cli_test rivermap)
+
+# `rivermap calibrate-laser` on a short recording it generates and on hand-made ones (no fixture).
+rivermap_test(calibrate_laser_cli_test SOURCES cli/calibrate_laser_cli_test.cpp DEPS rivermap_record PROPERTIES TIMEOUT 300)
+target_compile_definitions(calibrate_laser_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>")
+add_dependencies(calibrate_laser_cli_test rivermap)

@@ -1,5 +1,7 @@
 add_subdirectory(sim)
 add_subdirectory(eval)
+add_subdirectory(calibrate_laser)
+add_subdirectory(import)
 add_subdirectory(rivermap)
 add_subdirectory(bench)
 add_subdirectory(scip_emulator)

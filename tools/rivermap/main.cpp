@@ -23,6 +23,10 @@ commands:
         the laser detection model's maximum safe velocities (paper Fig. 8)
   eval RUN_DIR [--json] [--input FILE.mcap]
         grade a run's outputs against the ground truth of its recording
+  import euroc DIR --out FILE.mcap
+        convert a EuRoC ASL folder (stereo, IMU, ground truth) into a recording
+  calibrate-laser FILE.mcap [--pose-topic T] [--start S] [--duration S] [--json]
+        estimate the laser mount T_m from the crispness of the registered cloud
 
 `rivermap <command> --help` describes each command.
 exit codes: 0 ok, 1 job failed, 2 usage, 3 bad input file, 4 bad config
@@ -44,6 +48,8 @@ int main(int argc, char** argv) {
   if (command == "sim") return rivermap::cli::cmd_sim(args);
   if (command == "safe-velocity") return rivermap::cli::cmd_safe_velocity(args);
   if (command == "eval") return rivermap::cli::cmd_eval(args);
+  if (command == "import") return rivermap::cli::cmd_import(args);
+  if (command == "calibrate-laser") return rivermap::cli::cmd_calibrate_laser(args);
   std::fprintf(stderr, "rivermap: unknown command '%s'\n%s", command.c_str(), kUsage);
   return rivermap::cli::kExitUsage;
 }
