@@ -12,6 +12,7 @@
 #include <string>
 
 #include "platform/record/recording.hpp"
+#include "tests/cli/cli_support.hpp"
 #include "tools/rivermap/cli.hpp"
 
 namespace rivermap {
@@ -22,29 +23,15 @@ constexpr std::uint64_t kT0_ns = 1'000'000'000;
 constexpr std::uint64_t kPoseStep_ns = 5'000'000;  // 200 Hz
 
 std::string tmpdir() {
-  static const std::string dir = [] {
-    const char* base = std::getenv("TMPDIR");
-    std::string d = std::string(base != nullptr ? base : "/tmp") + "/rivermap_calibrate_cli_test_" + std::to_string(::getpid());
-    EXPECT_EQ(std::system(("mkdir -p '" + d + "'").c_str()), 0);
-    return d;
-  }();
+  static const std::string dir = rivermap::test::temp_dir("calibrate_cli_test");
   return dir;
 }
 
-struct CliRun {
-  int code;
-  std::string out;
-};
+using rivermap::test::CliRun;
 
+// stdout only when `merge_stderr` is false, so --json output parses cleanly.
 CliRun rivermap_cli(const std::string& args, bool merge_stderr = true) {
-  const std::string cmd = RIVERMAP_CLI_PATH " " + args + (merge_stderr ? " 2>&1" : " 2>/dev/null");
-  FILE* p = popen(cmd.c_str(), "r");
-  EXPECT_NE(p, nullptr);
-  std::string out;
-  std::array<char, 4096> buf{};
-  while (p != nullptr && std::fgets(buf.data(), buf.size(), p) != nullptr) out += buf.data();
-  const int status = p != nullptr ? pclose(p) : -1;
-  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
+  return rivermap::test::run_command(RIVERMAP_CLI_PATH " " + args, merge_stderr);
 }
 
 void write_poses_only(const std::string& path) {

@@ -11,37 +11,22 @@
 #include <string>
 #include <vector>
 
+#include "tests/cli/cli_support.hpp"
 #include "tools/rivermap/cli.hpp"
 
 namespace {
 
 std::string tmpdir() {
-  static const std::string dir = [] {
-    const char* base = std::getenv("TMPDIR");
-    std::string d = std::string(base != nullptr ? base : "/tmp") + "/rivermap_cli_test_" + std::to_string(::getpid());
-    std::string cmd = "mkdir -p '" + d + "'";
-    EXPECT_EQ(std::system(cmd.c_str()), 0);
-    return d;
-  }();
+  static const std::string dir = rivermap::test::temp_dir("cli_test");
   return dir;
 }
 
-struct CliRun {
-  int code;
-  std::string out;
-};
+using rivermap::test::CliRun;
 
 // Runs the CLI with RIVERMAP_CACHE_DIR inside the test's temp dir, DDS off
 // unless asked; captures stdout+stderr.
 CliRun rivermap(const std::string& args, const std::string& cache_dir = tmpdir() + "/cache") {
-  const std::string cmd = "RIVERMAP_CACHE_DIR='" + cache_dir + "' " RIVERMAP_CLI_PATH " " + args + " 2>&1";
-  FILE* p = popen(cmd.c_str(), "r");
-  EXPECT_NE(p, nullptr);
-  std::string out;
-  std::array<char, 4096> buf{};
-  while (p != nullptr && std::fgets(buf.data(), buf.size(), p) != nullptr) out += buf.data();
-  const int status = p != nullptr ? pclose(p) : -1;
-  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
+  return rivermap::test::run_command("RIVERMAP_CACHE_DIR='" + cache_dir + "' " RIVERMAP_CLI_PATH " " + args);
 }
 
 std::string last_line(const std::string& s) {

@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "modules/velocity_limits/detection_confidence.hpp"
+#include "tests/cli/cli_support.hpp"
 
 namespace {
 
@@ -26,22 +27,11 @@ struct CliRun {
 };
 
 CliRun run_cli(const std::string& args) {
-  auto capture = [](const std::string& cmd, int& code) {
-    FILE* p = popen(cmd.c_str(), "r");
-    EXPECT_NE(p, nullptr);
-    std::string out;
-    std::array<char, 4096> buf{};
-    while (p != nullptr && std::fgets(buf.data(), buf.size(), p) != nullptr) out += buf.data();
-    const int status = p != nullptr ? pclose(p) : -1;
-    code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-    return out;
-  };
-  CliRun r{};
-  int code_all = 0;
-  r.out = capture(std::string(RIVERMAP_CLI_PATH " safe-velocity ") + args + " 2>/dev/null", r.code);
-  r.all = capture(std::string(RIVERMAP_CLI_PATH " safe-velocity ") + args + " 2>&1", code_all);
-  EXPECT_EQ(r.code, code_all);
-  return r;
+  const std::string cmd = std::string(RIVERMAP_CLI_PATH " safe-velocity ") + args;
+  const rivermap::test::CliRun out = rivermap::test::run_command(cmd, false);
+  const rivermap::test::CliRun all = rivermap::test::run_command(cmd, true);
+  EXPECT_EQ(out.code, all.code);
+  return CliRun{out.code, out.out, all.out};
 }
 
 std::vector<std::string> lines(const std::string& s) {

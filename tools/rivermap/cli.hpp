@@ -37,6 +37,8 @@ int cmd_calibrate_laser(const std::vector<std::string>& args);
 Result<std::string> default_mission_path(bool show_progress);
 
 bool stderr_is_terminal();
+// s as the inside of a JSON string: quotes, backslashes and control characters escaped.
+std::string json_escape(std::string_view s);
 // mkdir -p.
 Status make_dirs(const std::string& dir);
 
