@@ -25,13 +25,15 @@ constexpr std::array<const char*, VelocityLimitsModule::kCauses> kCauseText = {
 
 TimeNs seconds_to_ns(double s) { return static_cast<TimeNs>(std::llround(s * static_cast<double>(kNsPerSecond))); }
 
-vl::PointKind kind_of(msg::PointKind k) {
+// False for a kind this build does not know (a corrupt or newer message):
+// such a point is skipped, never allowed to clear space.
+bool kind_of(msg::PointKind k, vl::PointKind& out) {
   switch (k) {
-    case msg::POINT_RETURN: return vl::PointKind::kReturn;
-    case msg::POINT_WATER: return vl::PointKind::kWater;
-    case msg::POINT_NO_RETURN: return vl::PointKind::kNoReturn;
+    case msg::POINT_RETURN: out = vl::PointKind::kReturn; return true;
+    case msg::POINT_WATER: out = vl::PointKind::kWater; return true;
+    case msg::POINT_NO_RETURN: out = vl::PointKind::kNoReturn; return true;
   }
-  return vl::PointKind::kNoReturn;  // unknown kinds only clear space
+  return false;
 }
 
 bool finite3(const std::array<double, 3>& v) { return std::isfinite(v[0]) && std::isfinite(v[1]) && std::isfinite(v[2]); }
@@ -157,7 +159,9 @@ void VelocityLimitsModule::on_cloud(const msg::PointCloud& cloud) {
   std::int64_t max_dt_ns = 0;
   for (const msg::CloudPoint& p : cloud.points()) {
     if (!std::isfinite(p.x_m()) || !std::isfinite(p.y_m()) || !std::isfinite(p.z_m())) continue;
-    points_.push_back({p.x_m(), p.y_m(), p.z_m(), kind_of(p.kind())});
+    vl::PointKind kind{};
+    if (!kind_of(p.kind(), kind)) continue;
+    points_.push_back({p.x_m(), p.y_m(), p.z_m(), kind});
     max_dt_ns = std::max<std::int64_t>(max_dt_ns, p.dt_ns());
   }
   const auto& so = cloud.sensor_origin_m();

@@ -13,7 +13,7 @@ namespace rivermap::sim {
 inline constexpr double kCanopyGridResolution_m = 1.0;
 
 // Fills every field except the timestamps. The grid covers every primitive
-// and the water; fails (kInvalidArgument) if that exceeds GT_CANOPY_MAX_CELLS.
+// and the water; fails (kCapacity) if that exceeds GT_CANOPY_MAX_CELLS.
 Status make_canopy_grid(const World& world, double resolution_m, msg::GtCanopyGrid& out);
 
 }  // namespace rivermap::sim

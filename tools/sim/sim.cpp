@@ -148,13 +148,19 @@ class CameraPipeline {
     }
     worker_ = std::thread([this] { produce(); });
   }
-  ~CameraPipeline() {
-    {
-      std::lock_guard<std::mutex> lock(mutex_);
-      stop_ = true;
+  ~CameraPipeline() { static_cast<void>(finish()); }
+  // Stops the worker (an unfinished pair is abandoned) and joins it; returns
+  // its render time, which is safe to read only after the join.
+  double finish() {
+    if (worker_.joinable()) {
+      {
+        std::lock_guard<std::mutex> lock(mutex_);
+        stop_ = true;
+      }
+      cv_.notify_all();
+      worker_.join();
     }
-    cv_.notify_all();
-    worker_.join();
+    return render_s_;
   }
   CameraPipeline(const CameraPipeline&) = delete;
   CameraPipeline& operator=(const CameraPipeline&) = delete;
@@ -175,7 +181,6 @@ class CameraPipeline {
     }
     cv_.notify_all();
   }
-  double render_s() const { return render_s_; }  // read after the last acquire
 
  private:
   static constexpr std::uint32_t kSlots = 3;
@@ -197,7 +202,8 @@ class CameraPipeline {
       traj_.pose(tc, p, q);
       const Eigen::Isometry3d left = camera_in_world(p, q, rig_, false);
       const Eigen::Isometry3d right = camera_in_world(p, q, rig_, true);
-      const std::uint64_t key = (seed_ << 32) ^ (static_cast<std::uint64_t>(k) << 1);
+      // Distinct per seed (all 64 bits) and pair; the low bit picks the camera.
+      const std::uint64_t key = (seed_ * 0x9E3779B97F4A7C15ULL) ^ (static_cast<std::uint64_t>(k) << 1);
       renderer_.render(left, tc, exposure, key, f.stereo.left().data(), f.mask.mask());
       renderer_.render(right, tc, exposure, key | 1u, f.stereo.right().data(), {});
       for (msg::ImagePlane* plane : {&f.stereo.left(), &f.stereo.right()}) {
@@ -239,7 +245,7 @@ class CameraPipeline {
   std::condition_variable cv_;
   std::uint32_t produced_ = 0, consumed_ = 0;  // guarded by mutex_
   bool stop_ = false;
-  double render_s_ = 0.0;  // worker only; read after the last acquire (ordered by the mutex)
+  double render_s_ = 0.0;  // worker only; read by finish() after the join
   std::thread worker_;
 };
 
@@ -344,10 +350,12 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
   double duration = traj.duration_s();
   if (options.duration_limit_s > 0) duration = std::min(duration, options.duration_limit_s);
   rep.mission_s = duration;
-  // Pairs published (trigger + transfer latency) by the mission's last tick.
-  const double latency_s = static_cast<double>(kCameraLatency_ns) / 1e9;
-  const auto camera_frames =
-      duration >= latency_s ? static_cast<std::uint32_t>(std::floor((duration - latency_s) * camera_rate_hz + 1e-9)) + 1 : 0u;
+  // Pairs published (trigger + transfer latency) by the mission's last tick,
+  // counted on the same integer clock as the loop below.
+  const std::uint64_t ticks = static_cast<std::uint64_t>(duration * 1e9 / static_cast<double>(kTick_ns));
+  const TimeNs last_tick_ns = kStart_ns + static_cast<TimeNs>(ticks) * kTick_ns;
+  std::uint32_t camera_frames = 0;
+  while (to_ns(camera_frames / camera_rate_hz) + kCameraLatency_ns <= last_tick_ns) ++camera_frames;
   CameraPipeline camera(world, traj, rig, render_params, std::max(1, options.render_threads), options.seed,
                         camera_rate_hz, camera_frames);
   rep.path_length_m = traj.path_length_m();
@@ -399,7 +407,6 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
   };
 
   Status st;
-  const std::uint64_t ticks = static_cast<std::uint64_t>(duration * 1e9 / static_cast<double>(kTick_ns));
   for (std::uint64_t k = 0; k <= ticks && st; ++k) {
     const double t = static_cast<double>(k * kTick_ns) / 1e9;
     const VehicleState s = traj.state(t);
@@ -561,7 +568,11 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
       ++rep.gps;
     }
   }
-  rep.camera_s = camera.render_s();
+  rep.camera_s = camera.finish();
+  if (st && rep.camera_frames != camera.frames()) {
+    st = Status(ErrorCode::kInternal, "camera: " + std::to_string(rep.camera_frames) + " of " +
+                                          std::to_string(camera.frames()) + " pairs written");
+  }
   Status closed = w.close();
   rep.total_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_begin).count();
   if (report != nullptr) *report = rep;

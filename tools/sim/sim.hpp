@@ -64,7 +64,8 @@ struct SimReport {
   // [s] generation time per sensor (steady clock of the tool; write included)
   double laser_s = 0, imu_s = 0, gps_s = 0, altimeter_s = 0, sync_s = 0, gt_s = 0, total_s = 0;
   // The camera renders on its own thread, concurrently: camera_s is its
-  // render time, camera_wait_s the time the mission loop waited for it.
+  // render time, camera_wait_s the time the mission loop spent waiting for
+  // pairs and writing them.
   double camera_s = 0, camera_wait_s = 0;
 };
 
