@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <numbers>
 
 namespace rivermap::modules {
 
@@ -129,15 +130,28 @@ void VelocityLimitsModule::on_pose(const msg::PoseEstimate& m) {
   last_arrival_ns_[kPose] = ctx_->clock().now_ns();
 }
 
+namespace {
+// A sweep that moves less than this between two readings is not turning: a
+// stalled motor may still dither by a count or two (4096 counts/rev: 1.5 mrad
+// each), while a turning one moves ~0.12 rad per scan at 1 Hz.
+constexpr double kStallMotion_rad = 0.005;
+
+double angle_step_rad(double from_rad, double to_rad) {
+  return std::fabs(std::remainder(to_rad - from_rad, 2.0 * std::numbers::pi));
+}
+}  // namespace
+
 void VelocityLimitsModule::on_scan(const msg::LaserScan& scan) {
   last_arrival_ns_[kLaser] = ctx_->clock().now_ns();
-  scan_same_run_ = scan.sweep_angle_start_rad() == scan.sweep_angle_end_rad() ? scan_same_run_ + 1 : 0;
+  const bool still = angle_step_rad(scan.sweep_angle_start_rad(), scan.sweep_angle_end_rad()) < kStallMotion_rad;
+  scan_same_run_ = still ? scan_same_run_ + 1 : 0;
 }
 
 void VelocityLimitsModule::on_encoder(const msg::EncoderAngle& enc) {
-  if (!std::isfinite(enc.angle_rad())) return;  // not indexed: not a valid reading
+  if (!std::isfinite(enc.angle_rad())) return;  // not a valid reading
   last_arrival_ns_[kEncoder] = ctx_->clock().now_ns();
-  encoder_same_run_ = have_encoder_angle_ && enc.angle_rad() == last_encoder_angle_ ? encoder_same_run_ + 1 : 0;
+  const bool still = have_encoder_angle_ && angle_step_rad(last_encoder_angle_, enc.angle_rad()) < kStallMotion_rad;
+  encoder_same_run_ = still ? encoder_same_run_ + 1 : 0;
   last_encoder_angle_ = enc.angle_rad();
   have_encoder_angle_ = true;
 }

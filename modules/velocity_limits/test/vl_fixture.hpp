@@ -75,9 +75,11 @@ class Harness {
   }
   // One laser scan and its two encoder readings; sweep_rad advances unless frozen.
   void scan(TimeNs t, bool laser = true, bool encoder = true, bool frozen = false) {
+    // A frozen (stalled) motor still dithers by one encoder count (4096/rev).
+    constexpr double kOneCount_rad = 2 * M_PI / 4096;
     const float a0 = frozen ? 1.0f : static_cast<float>(std::fmod(sweep_rad_, 2 * M_PI));
     if (!frozen) sweep_rad_ += 2 * M_PI / 40.0;
-    const float a1 = frozen ? 1.0f : static_cast<float>(std::fmod(sweep_rad_, 2 * M_PI));
+    const float a1 = frozen ? static_cast<float>(1.0 + kOneCount_rad) : static_cast<float>(std::fmod(sweep_rad_, 2 * M_PI));
     if (encoder) {
       enc_.timestamp_sample(static_cast<std::uint64_t>(t));
       enc_.angle_rad(a0);
