@@ -166,9 +166,9 @@ void VelocityLimitsModule::on_cloud(const msg::PointCloud& cloud) {
   }
   last_arrival_ns_[kCloud] = now;
   ++counters_.clouds;
-  // Map nodes come from the map's pool (LocalMap takes the scope too); nothing
-  // else here allocates: points_ is reserved to the cloud bound.
-  runtime::PoolScope scope(map_->pool());
+  // Map nodes come from the map's pool: LocalMap takes its PoolScope inside
+  // each call, so nothing else (publishing, health) ever draws from it.
+  // points_ is reserved to the cloud bound.
   points_.clear();
   std::int64_t max_dt_ns = 0;
   for (const msg::CloudPoint& p : cloud.points()) {

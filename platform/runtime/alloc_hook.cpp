@@ -61,7 +61,11 @@ bool release_to_pool(void* p) noexcept {
     const std::uintptr_t b = slot.begin.load(std::memory_order_acquire);
     if (b == 0 || a < b) continue;
     if (a >= slot.end.load(std::memory_order_acquire)) continue;
-    slot.pool.load(std::memory_order_acquire)->deallocate(p);
+    // An orphaned range (its pool died with blocks still out): the block is
+    // dropped, the slab was leaked on purpose.
+    if (rivermap::runtime::FixedPool* pool = slot.pool.load(std::memory_order_acquire); pool != nullptr) {
+      pool->deallocate(p);
+    }
     return true;
   }
   return false;
@@ -122,6 +126,16 @@ FixedPool::FixedPool(const std::array<std::size_t, kClassCount>& blocks_per_clas
 }
 
 FixedPool::~FixedPool() {
+  bool blocks_out = false;
+  for (std::size_t c = 0; c < kClassCount; ++c) blocks_out = blocks_out || in_use(c) > 0;
+  if (slot_ >= 0 && blocks_out) {
+    // Someone still holds blocks (e.g. a library that allocated inside a
+    // PoolScope and frees at exit): keep the range registered so that those
+    // deletes are recognised and dropped, and leak the slab rather than let
+    // free() see a pointer malloc never returned.
+    g_pool_slots[slot_].pool.store(nullptr, std::memory_order_release);
+    return;
+  }
   if (slot_ >= 0) {
     g_pool_slots[slot_].begin.store(0, std::memory_order_release);
     g_pool_slots[slot_].end.store(0, std::memory_order_release);

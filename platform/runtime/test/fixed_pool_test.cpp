@@ -162,5 +162,24 @@ TEST(FixedPool, NestedScopesAndRegistryLimit) {
   delete z;
 }
 
+// A library that allocated inside a scope may free at exit, after the pool
+// (the module) is gone: that delete must neither crash nor reach free().
+TEST(FixedPool, BlocksFreedAfterThePoolDiesAreDropped) {
+  Small* late = nullptr;
+  {
+    auto pool = std::make_unique<FixedPool>(std::array<std::size_t, 4>{1, 0, 0, 0});
+    PoolScope scope(*pool);
+    late = make_small();
+    ASSERT_TRUE(pool->owns(late));
+  }  // scope, then pool, end here with the block still out
+  const std::uint64_t heap_before = thread_allocation_count();
+  delete late;  // recognised by address and dropped
+  EXPECT_EQ(thread_allocation_count(), heap_before);
+  // A pool destroyed with nothing out frees its registry slot for new pools.
+  { FixedPool clean({1, 0, 0, 0}); EXPECT_TRUE(clean.registered()); }
+  FixedPool next({1, 0, 0, 0});
+  EXPECT_TRUE(next.registered());
+}
+
 }  // namespace
 }  // namespace rivermap::runtime
