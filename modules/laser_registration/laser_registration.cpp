@@ -180,6 +180,7 @@ void LaserRegistration::register_and_publish(const msg::LaserScan& scan) {
   }
   counters_.points += c.registered;
   counters_.no_return += c.no_return;
+  counters_.errors += c.errors;
   counters_.too_near += c.too_near;
   counters_.too_far += c.too_far;
   counters_.water += c.water;

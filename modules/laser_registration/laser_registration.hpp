@@ -29,9 +29,11 @@
 //          drop_water, points with world z below water_plane_z_m +
 //          water_band_m are water returns: they must not occupy map cells, so
 //          with free_rays they go out as POINT_WATER (free ray only), else
-//          they are dropped. Beams without echo go out as POINT_NO_RETURN at
+//          they are dropped. Beams without echo (+inf) go out as POINT_NO_RETURN at
 //          no_return_free_m along the beam (free ray only) with free_rays,
-//          else they are dropped. Obstacle returns are POINT_RETURN.
+//          else they are dropped. Obstacle returns are POINT_RETURN. A NaN
+//          range (an error code: too close, glare) is no measurement: it is
+//          counted and dropped, never used as free space.
 // Faults   bad scan fields (increments 0, size mismatch, NaN sweep angle) ->
 //          error, scan dropped; sweep angle unchanged over stall_scans scans
 //          -> error (clouds still go out: they are registered with the angle
@@ -123,7 +125,7 @@ class LaserRegistration final : public runtime::Module {
     std::uint64_t bad_poses = 0;        // poses ignored: NaN, wrong frame, not newer
     std::uint64_t stalled_scans = 0;    // scans seen with the sweep stalled
     std::uint64_t points = 0;           // registered
-    std::uint64_t no_return = 0, too_near = 0, too_far = 0, water = 0, no_pose_points = 0;
+    std::uint64_t no_return = 0, errors = 0, too_near = 0, too_far = 0, water = 0, no_pose_points = 0;
   };
 
   runtime::ModuleSpec spec() const override {

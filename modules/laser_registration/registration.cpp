@@ -163,9 +163,12 @@ RegisterResult register_scan(const msg::LaserScan& scan, const LaserGeometry& ge
   for (std::size_t i = 0; i < n; ++i, mirror.next(), sweep.next()) {
     double r = static_cast<double>(ranges[i]);
     msg::PointKind kind = msg::POINT_RETURN;
-    if (!std::isfinite(r)) {
+    if (std::isnan(r)) {
+      ++counts.errors;  // no measurement: neither an obstacle nor free space
+      continue;
+    } else if (std::isinf(r)) {
       ++counts.no_return;
-      if (!filter.free_rays) continue;
+      if (!filter.free_rays || r < 0) continue;
       r = filter.no_return_free_m;
       kind = msg::POINT_NO_RETURN;
     } else if (r < r_near) {

@@ -122,7 +122,8 @@ struct RegistrationFilter {
 struct RegistrationCounts {
   std::uint32_t registered = 0;  // obstacle returns (POINT_RETURN)
   std::uint32_t free_points = 0;  // POINT_WATER and POINT_NO_RETURN points emitted (counted in water / no_return too)
-  std::uint32_t no_return = 0;   // NaN / inf range
+  std::uint32_t no_return = 0;   // +inf range: no echo (free space when free_rays)
+  std::uint32_t errors = 0;      // NaN range: no measurement (error code), dropped
   std::uint32_t too_near = 0;
   std::uint32_t too_far = 0;
   std::uint32_t water = 0;

@@ -15,7 +15,7 @@ namespace rivermap::cli {
 namespace {
 constexpr std::uint64_t kDefaultSeed = 20121;
 // Changes whenever the simulator's output for the same seed does.
-constexpr const char* kDefaultMissionVersion = "smoke-v5";
+constexpr const char* kDefaultMissionVersion = "smoke-v6";
 }  // namespace
 
 Result<std::string> default_mission_path(bool show_progress) {

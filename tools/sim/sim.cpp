@@ -501,7 +501,10 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
           scan.intensities()[i] = static_cast<float>(albedo * cos_inc / (1.0 + 0.02 * hit.range_m * hit.range_m));
           ++rep.laser_returns;
         } else {
-          scan.ranges_m()[i] = NAN;
+          // No echo: +inf (the beam saw nothing within range); a surface
+          // closer than the minimum range is the sensor's error code: NaN.
+          const bool too_close = hit.surface != Surface::kNone && hit.range_m < kRangeMin_m;
+          scan.ranges_m()[i] = too_close ? NAN : INFINITY;
           scan.intensities()[i] = NAN;
           ++rep.laser_no_returns;
         }

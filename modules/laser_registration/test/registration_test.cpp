@@ -192,7 +192,7 @@ TEST(Registration, FiltersCountEveryDroppedStep) {
   const LaserGeometry g;
   // Mirror straight along laser x; at sweep 0 the beam points 45 deg down-forward.
   msg::LaserScan scan = make_scan(6, 0.0, 1e-9, 0.0, 0.0, 1.0f);
-  scan.ranges_m() = {NAN, 0.05f, 31.0f, 1.0f, 6.95f, 7.2f};
+  scan.ranges_m() = {INFINITY, 0.05f, 31.0f, 1.0f, 6.95f, 7.2f};
   // Body at z = 5: world z of step i = 5 - 0.06 - r c. r = 6.95 -> z = 0.025 (water band); r = 7.2 -> z < 0 water.
   const auto high = [](TimeNs, Eigen::Vector3d& p, Eigen::Quaterniond& q) {
     p = Eigen::Vector3d(0, 0, 5);
@@ -221,7 +221,7 @@ TEST(Registration, FiltersCountEveryDroppedStep) {
 TEST(Registration, WaterAndNoReturnBeamsBecomeFreeRaysOnly) {
   const LaserGeometry g;
   msg::LaserScan scan = make_scan(6, 0.0, 1e-9, 0.0, 0.0, 1.0f);
-  scan.ranges_m() = {NAN, 0.05f, 31.0f, 1.0f, 6.95f, 7.2f};
+  scan.ranges_m() = {INFINITY, 0.05f, 31.0f, 1.0f, 6.95f, 7.2f};
   const auto high = [](TimeNs, Eigen::Vector3d& p, Eigen::Quaterniond& q) {
     p = Eigen::Vector3d(0, 0, 5);
     q = Eigen::Quaterniond::Identity();
@@ -243,6 +243,14 @@ TEST(Registration, WaterAndNoReturnBeamsBecomeFreeRaysOnly) {
   EXPECT_EQ(cloud.points()[2].kind(), msg::POINT_WATER);
   EXPECT_EQ(cloud.points()[3].kind(), msg::POINT_WATER);
   EXPECT_LT(cloud.points()[3].z_m(), 0.15f);
+  // A NaN (an error code: too close, glare) is no measurement: no point at
+  // all, so it can never clear space in front of an obstacle.
+  scan.ranges_m()[0] = NAN;
+  ASSERT_EQ(register_scan(scan, g, 0.0, 0.0, high, f, cloud, counts), RegisterResult::kOk);
+  EXPECT_EQ(counts.errors, 1u);
+  EXPECT_EQ(counts.no_return, 0u);
+  EXPECT_EQ(cloud.points().size(), 3u);
+  for (const msg::CloudPoint& p : cloud.points()) EXPECT_NE(p.kind(), msg::POINT_NO_RETURN);
 }
 
 TEST(Registration, MalformedScansAreRejected) {
