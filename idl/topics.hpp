@@ -29,6 +29,7 @@
 #include "posePubSubTypes.h"
 #include "riverPubSubTypes.h"
 #include "velocity_limitsPubSubTypes.h"
+#include "visual_odometryPubSubTypes.h"
 
 namespace rivermap::msgs {
 
@@ -57,6 +58,7 @@ enum class QosClass : std::uint8_t {
   X(registered_cloud, PointCloud, point_cloud, "rt/perception/registered_cloud", kReliable, 0)          \
   X(pose, PoseEstimate, pose, "rt/estimation/pose", kState, 0)                                          \
   X(pose_highrate, PoseEstimate, pose, "rt/estimation/pose_highrate", kState, 0)                        \
+  X(visual_odometry, VisualOdometry, visual_odometry, "rt/estimation/visual_odometry", kState, 0)       \
   X(river_probability, RiverProbabilityImage, river, "rt/perception/river_probability", kReliable, 0)   \
   X(river_map_tile, RiverMapTile, river, "rt/maps/river_tile", kReliable, 0)                            \
   X(obstacle_distance, ObstacleDistance, obstacle, "rt/safety/obstacle_distance", kSafety, 100)         \

@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -60,6 +61,9 @@ bool has_default_mission(const std::string& dir) {
 TEST(Cli, DefaultMissionDigestIsTheSameOnEveryRunAndOverDds) {
   const std::string cache = RIVERMAP_SHARED_TEST_CACHE;
   const bool cached = has_default_mission(cache);
+  std::set<std::string> before;
+  std::error_code ec;
+  for (const auto& e : std::filesystem::directory_iterator(cache, ec)) before.insert(e.path().filename().string());
   const CliRun a = rivermap("run --out '" + tmpdir() + "/a' --no-dds", cache);
   ASSERT_EQ(a.code, 0) << a.out;
   EXPECT_TRUE(has_default_mission(cache));
@@ -69,7 +73,18 @@ TEST(Cli, DefaultMissionDigestIsTheSameOnEveryRunAndOverDds) {
   ASSERT_EQ(last_line(a.out).rfind("digest: ", 0), 0u) << a.out;
   EXPECT_EQ(last_line(a.out).size(), std::string("digest: ").size() + 64);
   EXPECT_EQ(last_line(a.out), last_line(b.out));
-  EXPECT_EQ(a.out.find("generating the default mission") != std::string::npos, !cached) << a.out;
+  // It generates exactly when its file was not cached (an older version's
+  // file may lie beside it in a developer's tree).
+  const std::size_t gen = a.out.find("generating the default mission");
+  if (gen == std::string::npos) {
+    EXPECT_TRUE(cached) << a.out;
+  } else {
+    const std::size_t into = a.out.find(" into ", gen);
+    ASSERT_NE(into, std::string::npos) << a.out;
+    const std::string path = a.out.substr(into + 6, a.out.find('\n', into) - into - 6);
+    EXPECT_EQ(path.rfind(cache, 0), 0u) << path;
+    EXPECT_FALSE(before.count(std::filesystem::path(path).filename().string())) << path << " was cached already";
+  }
   EXPECT_EQ(b.out.find("generating the default mission"), std::string::npos) << "the second run uses the cache";
   // summary.json carries the same digest.
   std::ifstream f(tmpdir() + "/a/summary.json");
