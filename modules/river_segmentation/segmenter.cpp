@@ -355,9 +355,11 @@ void RiverSegmenter::compute_planes(const std::uint8_t* bgr) {
       for (int x = 1; x + 1 < w; ++x) {
         const int i = y * w + x;
         const int c = g[i];
-        const int nb[8] = {g[i - w - 1], g[i - w], g[i - w + 1], g[i + 1], g[i + w + 1], g[i + w], g[i + w - 1], g[i - 1]};
-        unsigned bits = 0;
-        for (int k = 0; k < 8; ++k) bits |= (nb[k] >= c ? 1u : 0u) << k;
+        // The 8 neighbours clockwise from the top-left, one bit each (written
+        // out: GCC's sanitizer builds warn on a loop over a local array here).
+        const auto ge = [c](int v) { return v >= c ? 1u : 0u; };
+        const unsigned bits = ge(g[i - w - 1]) | ge(g[i - w]) << 1 | ge(g[i - w + 1]) << 2 | ge(g[i + 1]) << 3 |
+                              ge(g[i + w + 1]) << 4 | ge(g[i + w]) << 5 | ge(g[i + w - 1]) << 6 | ge(g[i - 1]) << 7;
         const unsigned rot = ((bits >> 1) | (bits << 7)) & 0xFFu;
         const int transitions = std::popcount(bits ^ rot);
         lbp_[static_cast<std::size_t>(i)] =

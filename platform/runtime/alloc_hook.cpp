@@ -51,6 +51,11 @@ struct PoolSlot {
   std::atomic<rivermap::runtime::FixedPool*> pool{nullptr};
 };
 PoolSlot g_pool_slots[rivermap::runtime::FixedPool::kMaxPools];
+// Marks a slot whose pool died with blocks still out: the slot stays taken
+// (never claimed again) and its slab is kept here, reachable, on purpose.
+char g_orphan_tag;
+rivermap::runtime::FixedPool* const kOrphan = reinterpret_cast<rivermap::runtime::FixedPool*>(&g_orphan_tag);
+void* g_orphan_slabs[rivermap::runtime::FixedPool::kMaxPools];
 std::atomic<int> g_pool_count{0};
 
 // Returns true if p was a pool block (and gave it back).
@@ -63,7 +68,7 @@ bool release_to_pool(void* p) noexcept {
     if (a >= slot.end.load(std::memory_order_acquire)) continue;
     // An orphaned range (its pool died with blocks still out): the block is
     // dropped, the slab was leaked on purpose.
-    if (rivermap::runtime::FixedPool* pool = slot.pool.load(std::memory_order_acquire); pool != nullptr) {
+    if (rivermap::runtime::FixedPool* pool = slot.pool.load(std::memory_order_acquire); pool != kOrphan) {
       pool->deallocate(p);
     }
     return true;
@@ -133,7 +138,8 @@ FixedPool::~FixedPool() {
     // PoolScope and frees at exit): keep the range registered so that those
     // deletes are recognised and dropped, and leak the slab rather than let
     // free() see a pointer malloc never returned.
-    g_pool_slots[slot_].pool.store(nullptr, std::memory_order_release);
+    g_orphan_slabs[slot_] = slab_;
+    g_pool_slots[slot_].pool.store(kOrphan, std::memory_order_release);
     return;
   }
   if (slot_ >= 0) {
