@@ -45,8 +45,8 @@ double DetectionEnvelope::lookup_m_s(double distance_m) const noexcept {
 std::size_t world_sectors_of_body_sector(double yaw_rad, std::size_t body_sector, std::array<std::size_t, 2>& out) {
   // World azimuth interval [lo, lo + 5) deg of the body sector.
   const double lo = yaw_rad * kDegPerRad - static_cast<double>(body_sector) * kSectorDeg - 0.5 * kSectorDeg;
-  const auto n = static_cast<long>(kSectorCount);
-  const auto wrap = [n](long i) { return static_cast<std::size_t>(((i % n) + n) % n); };
+  constexpr long n = static_cast<long>(kSectorCount);
+  const auto wrap = [](long i) { return static_cast<std::size_t>(((i % n) + n) % n); };
   const long first = static_cast<long>(std::floor(lo / kSectorDeg));
   const long last = static_cast<long>(std::floor((lo + kSectorDeg) / kSectorDeg));
   out[0] = wrap(first);

@@ -140,7 +140,6 @@ class Centerline {
   std::int64_t key(std::int64_t bx, std::int64_t by) const { return (bx << 32) ^ (by & 0xffffffff); }
   std::vector<Station> stations_;
   std::unordered_map<std::int64_t, std::vector<std::uint32_t>> buckets_;  // bucket -> segment indices
-  double min_e_ = 0.0, min_n_ = 0.0, max_e_ = 0.0, max_n_ = 0.0;
 };
 
 struct MapTile {  // a RiverMapTile
