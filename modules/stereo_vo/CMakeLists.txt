@@ -14,5 +14,7 @@ if(RIVERMAP_BUILD_TESTS)
   # The EuRoC V1_01 excerpt (skips when ../shared/data/euroc_v101_micro is absent).
   rivermap_test(stereo_vo_euroc_test SOURCES test/euroc_vo_test.cpp
                 DEPS rivermap_stereo_vo PkgConfig::YAMLCPP opencv_imgcodecs PROPERTIES TIMEOUT 300)
+  target_compile_definitions(stereo_vo_euroc_test PRIVATE
+    RIVERMAP_EUROC_EXCERPT_DEFAULT="${PROJECT_SOURCE_DIR}/../shared/data/euroc_v101_micro")
 endif()
 rivermap_benchmark(bench_stereo_vo SOURCES test/bench_stereo_vo.cpp DEPS rivermap_stereo_vo)

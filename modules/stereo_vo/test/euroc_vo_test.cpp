@@ -30,12 +30,13 @@
 namespace rivermap::modules {
 namespace {
 
-constexpr const char* kDataDir = "/work/shared/data/euroc_v101_micro/mav0";
 constexpr double kLibviso2AteDefault_mm = 27.5;  // the anchor in issue 6, same 95 pairs, same machine
 
+// The excerpt's folder (holding mav0/): RIVERMAP_EUROC_DIR, else the
+// build's default beside the source tree (as tools/import's test).
 std::string data_dir() {
-  if (const char* e = std::getenv("RIVERMAP_EUROC_DIR")) return e;
-  return kDataDir;
+  const char* e = std::getenv("RIVERMAP_EUROC_DIR");
+  return std::string(e != nullptr && *e != '\0' ? e : RIVERMAP_EUROC_EXCERPT_DEFAULT) + "/mav0";
 }
 
 struct Cam {
