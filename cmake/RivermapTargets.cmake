@@ -12,17 +12,36 @@ function(rivermap_library name)
   target_link_libraries(${name} PUBLIC ${ARG_DEPS})
 endfunction()
 
-# rivermap_test(NAME SOURCES... [DEPS ...] [PROPERTIES ...]) - one gtest
-# binary, registered with ctest (each test 120 s at most unless PROPERTIES
-# says otherwise).
+# Sanitizer builds (asan-ubsan, tsan) run 5-50x slower; tests learn it from
+# RIVERMAP_SANITIZED (timing-dependent expectations relax) and the sanitizer
+# test presets skip the label `heavy` (see rivermap_test).
+if(CMAKE_CXX_FLAGS MATCHES "-fsanitize=(address|thread)")
+  set(RIVERMAP_SANITIZED ON)
+else()
+  set(RIVERMAP_SANITIZED OFF)
+endif()
+
+# rivermap_test(NAME SOURCES... [DEPS ...] [PROPERTIES ...] [HEAVY]) - one
+# gtest binary, registered with ctest (each test 120 s at most unless
+# PROPERTIES says otherwise). HEAVY marks end-to-end runs over minutes of
+# simulated mission: they carry the ctest label `heavy`, which the release
+# preset runs and the sanitizer presets exclude (their code paths are covered
+# there by the short unit and fixture tests; a full mission under TSan takes
+# longer than the CI budget).
 function(rivermap_test name)
-  cmake_parse_arguments(ARG "" "" "SOURCES;DEPS;PROPERTIES" ${ARGN})
+  cmake_parse_arguments(ARG "HEAVY" "" "SOURCES;DEPS;PROPERTIES" ${ARGN})
   if(NOT ARG_PROPERTIES)
     set(ARG_PROPERTIES TIMEOUT 120)
+  endif()
+  if(ARG_HEAVY)
+    list(APPEND ARG_PROPERTIES LABELS heavy)
   endif()
   add_executable(${name} ${ARG_SOURCES} $<TARGET_OBJECTS:rivermap_alloc_hook_test>)
   target_compile_options(${name} PRIVATE ${RIVERMAP_WARNINGS})
   target_link_libraries(${name} PRIVATE ${ARG_DEPS} rivermap_test_support GTest::gtest GTest::gmock GTest::gtest_main)
+  if(RIVERMAP_SANITIZED)
+    target_compile_definitions(${name} PRIVATE RIVERMAP_SANITIZED=1)
+  endif()
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES ${ARG_PROPERTIES})
 endfunction()
 

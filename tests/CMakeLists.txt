@@ -6,14 +6,18 @@ add_test(NAME cli_mission_fixture
          COMMAND rivermap sim --mission smoke --seed 3 --duration 20 --camera-rate 1 --out ${RIVERMAP_TEST_MISSION})
 set_tests_properties(cli_mission_fixture PROPERTIES FIXTURES_SETUP cli_mission TIMEOUT 600)
 
+rivermap_test(cli_test SOURCES cli/cli_test.cpp DEPS rivermap_core
+              PROPERTIES TIMEOUT 600 FIXTURES_REQUIRED cli_mission)
+target_compile_definitions(cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
+                                            RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}")
+add_dependencies(cli_test rivermap)
+
 # The default mission is generated once into build/test-cache (shared by the
 # presets) and replayed; generating it takes minutes.
-rivermap_test(cli_test SOURCES cli/cli_test.cpp DEPS rivermap_core
-              PROPERTIES TIMEOUT 900 FIXTURES_REQUIRED cli_mission)
-target_compile_definitions(cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
-                                            RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}"
-                                            RIVERMAP_SHARED_TEST_CACHE="${CMAKE_SOURCE_DIR}/build/test-cache")
-add_dependencies(cli_test rivermap)
+rivermap_test(default_mission_test SOURCES cli/default_mission_test.cpp PROPERTIES TIMEOUT 900 HEAVY)
+target_compile_definitions(default_mission_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
+                                                        RIVERMAP_SHARED_TEST_CACHE="${CMAKE_SOURCE_DIR}/build/test-cache")
+add_dependencies(default_mission_test rivermap)
 
 # `rivermap safe-velocity` against the detection-confidence library (no fixture).
 rivermap_test(safe_velocity_cli_test SOURCES cli/safe_velocity_cli_test.cpp DEPS rivermap_detection_confidence)
@@ -29,3 +33,4 @@ add_dependencies(eval_cli_test rivermap)
 rivermap_test(calibrate_laser_cli_test SOURCES cli/calibrate_laser_cli_test.cpp DEPS rivermap_record PROPERTIES TIMEOUT 300)
 target_compile_definitions(calibrate_laser_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>")
 add_dependencies(calibrate_laser_cli_test rivermap)
+

@@ -10,6 +10,6 @@ if(RIVERMAP_BUILD_TESTS)
                 DEPS rivermap_river_segmentation)
   # End to end against the simulator (a few seconds of the smoke mission, rendered once).
   rivermap_test(river_segmentation_sim_test SOURCES test/sim_segmentation_test.cpp
-                DEPS rivermap_river_segmentation rivermap_sim rivermap_record PROPERTIES TIMEOUT 300)
+                DEPS rivermap_river_segmentation rivermap_sim rivermap_record PROPERTIES TIMEOUT 300 HEAVY)
 endif()
 rivermap_benchmark(bench_river_segmentation SOURCES test/bench_segmentation.cpp DEPS rivermap_river_segmentation)

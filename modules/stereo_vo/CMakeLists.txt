@@ -10,10 +10,10 @@ if(RIVERMAP_BUILD_TESTS)
                 DEPS rivermap_stereo_vo rivermap_sim)
   # End to end against the simulator (10 s of the smoke mission, rendered once per rate).
   rivermap_test(stereo_vo_sim_test SOURCES test/sim_vo_test.cpp
-                DEPS rivermap_stereo_vo rivermap_sim rivermap_record PROPERTIES TIMEOUT 600)
+                DEPS rivermap_stereo_vo rivermap_sim rivermap_record PROPERTIES TIMEOUT 600 HEAVY)
   # The EuRoC V1_01 excerpt (skips when ../shared/data/euroc_v101_micro is absent).
   rivermap_test(stereo_vo_euroc_test SOURCES test/euroc_vo_test.cpp
-                DEPS rivermap_stereo_vo PkgConfig::YAMLCPP opencv_imgcodecs PROPERTIES TIMEOUT 300)
+                DEPS rivermap_stereo_vo PkgConfig::YAMLCPP opencv_imgcodecs PROPERTIES TIMEOUT 300 HEAVY)
   target_compile_definitions(stereo_vo_euroc_test PRIVATE
     RIVERMAP_EUROC_EXCERPT_DEFAULT="${PROJECT_SOURCE_DIR}/../shared/data/euroc_v101_micro")
 endif()

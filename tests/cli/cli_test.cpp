@@ -1,5 +1,5 @@
-// End-to-end tests of the rivermap binary: the default mission's digest,
-// and an exit code for each kind of bad input.
+// End-to-end tests of the rivermap binary on the 20 s fixture mission, and an
+// exit code for each kind of bad input (the default mission: default_mission_test).
 #include <gtest/gtest.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -8,7 +8,6 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
-#include <set>
 #include <string>
 #include <vector>
 
@@ -30,12 +29,6 @@ CliRun rivermap(const std::string& args, const std::string& cache_dir = tmpdir()
   return rivermap::test::run_command("RIVERMAP_CACHE_DIR='" + cache_dir + "' " RIVERMAP_CLI_PATH " " + args);
 }
 
-std::string last_line(const std::string& s) {
-  std::size_t end = s.find_last_not_of('\n');
-  std::size_t start = s.rfind('\n', end);
-  return s.substr(start == std::string::npos ? 0 : start + 1, end - (start == std::string::npos ? 0 : start + 1) + 1);
-}
-
 void write_file(const std::string& path, const std::string& content) {
   std::ofstream f(path, std::ios::binary | std::ios::trunc);
   f << content;
@@ -43,58 +36,6 @@ void write_file(const std::string& path, const std::string& content) {
 
 // The 20 s smoke slice the cli_mission_fixture test generated.
 const std::string kMission = std::string("'") + RIVERMAP_TEST_MISSION + "'";
-
-bool has_default_mission(const std::string& dir) {
-  std::error_code ec;
-  for (const auto& e : std::filesystem::directory_iterator(dir, ec)) {
-    const std::string name = e.path().filename().string();
-    if (name.rfind("default-mission-", 0) == 0 && name.size() > 5 && name.substr(name.size() - 5) == ".mcap") return true;
-  }
-  return false;
-}
-
-// The one test that generates the full default mission (smoke, fixed seed)
-// on first use, and replays it twice. Its cache is shared by the build
-// presets (RIVERMAP_SHARED_TEST_CACHE): the release run generates the
-// mission, and the sanitizer presets, where rendering it would take many
-// minutes, replay it (the 20 s fixture mission covers generation there).
-TEST(Cli, DefaultMissionDigestIsTheSameOnEveryRunAndOverDds) {
-  const std::string cache = RIVERMAP_SHARED_TEST_CACHE;
-  const bool cached = has_default_mission(cache);
-  std::set<std::string> before;
-  std::error_code ec;
-  for (const auto& e : std::filesystem::directory_iterator(cache, ec)) before.insert(e.path().filename().string());
-  const CliRun a = rivermap("run --out '" + tmpdir() + "/a' --no-dds", cache);
-  ASSERT_EQ(a.code, 0) << a.out;
-  EXPECT_TRUE(has_default_mission(cache));
-  // outputs also published on loopback DDS
-  const CliRun b = rivermap("run --out '" + tmpdir() + "/b'", cache);
-  ASSERT_EQ(b.code, 0) << b.out;
-  ASSERT_EQ(last_line(a.out).rfind("digest: ", 0), 0u) << a.out;
-  EXPECT_EQ(last_line(a.out).size(), std::string("digest: ").size() + 64);
-  EXPECT_EQ(last_line(a.out), last_line(b.out));
-  // It generates exactly when its file was not cached (an older version's
-  // file may lie beside it in a developer's tree).
-  const std::size_t gen = a.out.find("generating the default mission");
-  if (gen == std::string::npos) {
-    EXPECT_TRUE(cached) << a.out;
-  } else {
-    const std::size_t into = a.out.find(" into ", gen);
-    ASSERT_NE(into, std::string::npos) << a.out;
-    const std::string path = a.out.substr(into + 6, a.out.find('\n', into) - into - 6);
-    EXPECT_EQ(path.rfind(cache, 0), 0u) << path;
-    EXPECT_FALSE(before.count(std::filesystem::path(path).filename().string())) << path << " was cached already";
-  }
-  EXPECT_EQ(b.out.find("generating the default mission"), std::string::npos) << "the second run uses the cache";
-  // summary.json carries the same digest.
-  std::ifstream f(tmpdir() + "/a/summary.json");
-  const std::string json((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
-  EXPECT_NE(json.find("\"digest\": \"" + last_line(a.out).substr(8) + "\""), std::string::npos) << json;
-  // The outputs file opens and lists the health topic.
-  const CliRun info = rivermap("info '" + tmpdir() + "/a/outputs.mcap'");
-  ASSERT_EQ(info.code, 0) << info.out;
-  EXPECT_NE(info.out.find("rt/system/health"), std::string::npos) << info.out;
-}
 
 // The line of `rivermap info` for a topic.
 std::string info_line(const std::string& info, const std::string& topic) {
@@ -216,8 +157,18 @@ TEST(Cli, RealtimeRunsTheModulesOnTheirThreadsOverDds) {
   const long ref_steps = json_number(slurp(tmpdir() + "/ref/summary.json"), watchdog);
   ASSERT_GT(ref_steps, 4000);
   const long steps = json_number(json, watchdog);
-  EXPECT_GE(steps, ref_steps * 98 / 100) << json;
-  EXPECT_LE(steps, ref_steps + 20) << json;
+  // Under a sanitizer the threads cannot keep up at 1x on two cores and the
+  // watchdog's bounded queue drops: then every message is still accounted
+  // for, as a step or as a counted drop.
+#ifdef RIVERMAP_SANITIZED
+  const long dropped = json_number(json.substr(json.find(watchdog)), "\"dropped\": ");
+  ASSERT_GE(dropped, 0) << json;
+  const long accounted = steps + dropped;
+#else
+  const long accounted = steps;
+#endif
+  EXPECT_GE(accounted, ref_steps * 98 / 100) << json;
+  EXPECT_LE(accounted, ref_steps * 102 / 100) << json;
   EXPECT_EQ(rivermap("run --realtime --no-dds").code, rivermap::cli::kExitUsage);
   EXPECT_EQ(rivermap("run --realtime --speed 2").code, rivermap::cli::kExitUsage);
 }

@@ -5,5 +5,5 @@ rivermap_library(rivermap_calibrate_laser SOURCES calibrate_laser.cpp
 if(RIVERMAP_BUILD_TESTS)
   # On simulator recordings generated in the test (two seeds).
   rivermap_test(calibrate_laser_test SOURCES test/calibrate_laser_test.cpp
-                DEPS rivermap_calibrate_laser rivermap_sim PROPERTIES TIMEOUT 600)
+                DEPS rivermap_calibrate_laser rivermap_sim PROPERTIES TIMEOUT 600 HEAVY)
 endif()
