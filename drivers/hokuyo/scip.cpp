@@ -217,7 +217,9 @@ ScanError decode_scan(const Reply& reply, ScanData& out) {
     const auto mm = decode(std::string_view(v.data(), v.size()));
     if (!mm) return ScanError::kBadEncoding;
     out.raw_mm[s] = *mm;
-    out.ranges_m[s] = *mm < kMinValidRangeMm ? kNaN : static_cast<float>(*mm) / kMmPerM;
+    out.ranges_m[s] = *mm >= kMinValidRangeMm     ? static_cast<float>(*mm) / kMmPerM
+                      : *mm == kNoObjectInRangeCode ? std::numeric_limits<float>::infinity()
+                                                    : kNaN;
     if (req->intensity) {
       next3(v);
       const auto in = decode(std::string_view(v.data(), v.size()));

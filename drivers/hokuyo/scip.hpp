@@ -36,6 +36,10 @@ inline constexpr std::uint32_t kFrontStep = 540;
 inline constexpr std::uint32_t kStepsPerRev = 1440;
 inline constexpr std::size_t kMaxSteps = kLastStep - kFirstStep + 1;  // 1081
 inline constexpr std::uint32_t kMinValidRangeMm = 20;  // smaller values are error codes
+// UTM-30LX error code 1, "no object in the range": no echo within the 30 m
+// (60 m) reach, which the scan carries as +inf (free space along the beam);
+// every other code (object too near, interference, other) becomes NaN.
+inline constexpr std::uint32_t kNoObjectInRangeCode = 1;
 
 // Longest line we accept: VV/PP/II lines are < 80 chars, data blocks 65, an
 // MD echo with its 16-char string 32.
@@ -186,7 +190,7 @@ std::optional<ScanRequest> parse_scan_request(std::string_view echo);
 struct ScanData {
   std::uint32_t timestamp_ms = 0;  // 24-bit sensor counter
   std::size_t steps = 0;
-  std::array<float, kMaxSteps> ranges_m{};     // NaN for error codes (< 20 mm)
+  std::array<float, kMaxSteps> ranges_m{};     // +inf for code 1 (no echo), NaN for the other error codes (< 20 mm)
   std::array<std::uint32_t, kMaxSteps> raw_mm{};
   std::array<float, kMaxSteps> intensities{};  // ME only
   bool has_intensity = false;

@@ -3,6 +3,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <string>
 #include <string_view>
 #include <thread>
 
@@ -16,13 +17,15 @@ void usage() {
   std::fprintf(stderr,
                "usage: scip_emulator [--no-pty] [--tcp-port N (0 = ephemeral)] [--start-ms N] [--timestamp-wrap]\n"
                "                     [--bad-checksum-every N] [--truncate-every N] [--stall-after N --stall-ms T]\n"
-               "                     [--disconnect-after N]\n");
+               "                     [--disconnect-after N] [--recording FILE.mcap [--max-scans N]]\n");
 }
 }  // namespace
 
 int main(int argc, char** argv) {
   using namespace rivermap::tools::scip_emulator;
   EmulatorConfig cfg;
+  std::string recording;
+  std::uint32_t max_scans = 40 * 600;  // 10 min of scans
   for (int i = 1; i < argc; ++i) {
     const std::string_view a = argv[i];
     auto num = [&](std::uint32_t& out) {
@@ -35,6 +38,15 @@ int main(int argc, char** argv) {
     };
     std::uint32_t port = 0;
     bool ok = true;
+    if (a == "--recording" && i + 1 < argc) {
+      recording = argv[++i];
+      continue;
+    }
+    if (a == "--max-scans") {
+      ok = num(max_scans) && max_scans > 0;
+      if (!ok) { usage(); return 2; }
+      continue;
+    }
     if (a == "--no-pty") cfg.pty = false;
     else if (a == "--tcp-port") { ok = num(port) && port <= 65535; cfg.tcp = true; cfg.tcp_port = static_cast<std::uint16_t>(port); }
     else if (a == "--start-ms") ok = num(cfg.start_time_ms);
@@ -47,6 +59,15 @@ int main(int argc, char** argv) {
     else if (a == "--help" || a == "-h") { usage(); return 0; }
     else ok = false;
     if (!ok) { usage(); return 2; }
+  }
+  if (!recording.empty()) {
+    auto rec = load_recorded_scans(recording, max_scans);
+    if (!rec) {
+      std::fprintf(stderr, "scip_emulator: %s\n", rec.status().to_string().c_str());
+      return 3;
+    }
+    cfg.recording = *rec;
+    std::printf("recording: %zu scans from %s\n", (*rec)->ranges_mm.size(), recording.c_str());
   }
   auto emu = Emulator::start(cfg);
   if (!emu) {

@@ -1,5 +1,9 @@
 #include "tools/scip_emulator/scip_emulator.hpp"
 
+#include "idl/topics.hpp"
+#include "laser_scan.h"
+#include "platform/record/recording.hpp"
+
 #include <arpa/inet.h>
 #include <array>
 #include <cerrno>
@@ -64,8 +68,43 @@ std::uint32_t room_intensity(std::uint32_t step) { return 1000 + step; }
 
 // ---- ScipDevice -----------------------------------------------------------------
 
-ScipDevice::ScipDevice(const Faults& faults, TimeNs epoch_ns, std::uint32_t start_time_ms)
-    : faults_(faults), epoch_ns_(epoch_ns), start_time_ms_(start_time_ms) {}
+std::uint32_t range_code_mm(float range_m) {
+  if (std::isnan(range_m)) return kOtherErrorCode;
+  if (std::isinf(range_m)) return range_m > 0 ? kNoReturnCode : kOtherErrorCode;
+  const double mm = std::round(static_cast<double>(range_m) * 1000.0);
+  if (mm < scip::kMinValidRangeMm) return kOtherErrorCode;  // too near to measure
+  return mm > kMaxRangeCodeMm ? kMaxRangeCodeMm : static_cast<std::uint32_t>(mm);
+}
+
+Result<std::shared_ptr<const RecordedScans>> load_recorded_scans(const std::string& mcap_path, std::size_t max_scans) {
+  record::McapInput in;
+  if (Status st = in.open(mcap_path); !st) return st;
+  auto out = std::make_shared<RecordedScans>();
+  runtime::InputSource::Item item{};
+  msg::LaserScan scan;
+  const msgs::TopicCodec& codec = *msgs::topic_info(msgs::TopicId::laser_scan).codec;
+  while (out->ranges_mm.size() < max_scans && in.next(item)) {
+    if (item.topic != msgs::TopicId::laser_scan) continue;
+    if (Status st = codec.deserialize(item.cdr, &scan); !st) return st;
+    if (scan.ranges_m().size() != scip::kMaxSteps) {
+      return Status(ErrorCode::kInvalidArgument, mcap_path + ": a laser scan has " + std::to_string(scan.ranges_m().size()) +
+                                                     " steps, the UTM-30LX " + std::to_string(scip::kMaxSteps));
+    }
+    auto& r = out->ranges_mm.emplace_back();
+    auto& v = out->intensities.emplace_back();
+    for (std::size_t i = 0; i < scip::kMaxSteps; ++i) {
+      r[i] = range_code_mm(scan.ranges_m()[i]);
+      const bool has = i < scan.intensities().size() && std::isfinite(scan.intensities()[i]) && scan.intensities()[i] >= 0;
+      v[i] = has ? static_cast<std::uint32_t>(std::lround(scan.intensities()[i])) : 0;
+    }
+  }
+  if (out->ranges_mm.empty()) return Status(ErrorCode::kNotFound, mcap_path + ": no laser scans (rt/sensors/laser_scan)");
+  return std::shared_ptr<const RecordedScans>(std::move(out));
+}
+
+ScipDevice::ScipDevice(const Faults& faults, TimeNs epoch_ns, std::uint32_t start_time_ms,
+                       std::shared_ptr<const RecordedScans> recording)
+    : faults_(faults), recording_(std::move(recording)), epoch_ns_(epoch_ns), start_time_ms_(start_time_ms) {}
 
 std::uint32_t ScipDevice::sensor_ms(TimeNs now) const {
   const TimeNs ms = now > epoch_ns_ ? (now - epoch_ns_) / kNsPerMs : 0;
@@ -201,10 +240,26 @@ void ScipDevice::tick(TimeNs now, std::string& out) {
 void ScipDevice::scan(TimeNs start_ns, std::string& out) {
   std::array<std::uint32_t, scip::kMaxSteps> ranges{}, intensities{};
   const std::size_t steps = request_.steps();
+  const std::size_t rec = recording_ ? static_cast<std::size_t>(scans_sent_ % recording_->ranges_mm.size()) : 0;
   for (std::size_t i = 0; i < steps; ++i) {
     const auto step = static_cast<std::uint32_t>(request_.start_step + i * request_.cluster);
-    ranges[i] = room_range_mm(step);
-    intensities[i] = room_intensity(step);
+    if (!recording_) {
+      ranges[i] = room_range_mm(step);
+      intensities[i] = room_intensity(step);
+      continue;
+    }
+    // A cluster reports its nearest valid range (as the sensor does).
+    std::uint32_t best = 0, best_in = 0;
+    for (std::uint32_t k = 0; k < std::max<std::uint32_t>(request_.cluster, 1) && step + k <= scip::kLastStep; ++k) {
+      const std::uint32_t v = recording_->ranges_mm[rec][step + k];
+      const bool valid = v >= scip::kMinValidRangeMm;
+      if (best == 0 || (valid && (best < scip::kMinValidRangeMm || v < best))) {
+        best = v;
+        best_in = recording_->intensities[rec][step + k];
+      }
+    }
+    ranges[i] = best;
+    intensities[i] = best_in;
   }
   scip::ScanRequest echo_req = request_;
   echo_req.scans = request_.scans == 0 ? 0 : remaining_ - 1;
@@ -310,7 +365,7 @@ void Emulator::loop() {
     std::string pending;
     std::uint64_t counted = 0;
   };
-  auto make_dev = [&] { return std::make_unique<ScipDevice>(config_.faults, epoch_ns_, start_time_ms_); };
+  auto make_dev = [&] { return std::make_unique<ScipDevice>(config_.faults, epoch_ns_, start_time_ms_, config_.recording); };
   Link pty{pty_master_, false, make_dev(), {}, 0};
   Link tcp{-1, true, nullptr, {}, 0};
   // Faults fire once per emulator run, so one device serves every TCP client.

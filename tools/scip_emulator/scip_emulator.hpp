@@ -1,7 +1,8 @@
 // A Hokuyo UTM-30LX emulator speaking SCIP 2.0 over a pty (posix_openpt)
 // and/or TCP on 127.0.0.1, for the driver's tests and for bench work without
 // the sensor. Scans come from a synthetic room (room_range_mm), so decoded
-// values are known exactly. Its clock is CLOCK_MONOTONIC: the 24-bit ms
+// values are known exactly, or from a recording (the simulator's or a real
+// one): its laser scans are played in order, looping, one per 25 ms. Its clock is CLOCK_MONOTONIC: the 24-bit ms
 // counter reads start_time_ms at epoch_ns().
 //
 // Fault injection (each counted from the start of streaming on a link):
@@ -12,12 +13,14 @@
 //   timestamp_wrap              the counter starts kWrapLeadMs before 2^24
 #pragma once
 
+#include <array>
 #include <atomic>
 #include <cstdint>
 #include <memory>
 #include <string>
 #include <string_view>
 #include <thread>
+#include <vector>
 
 #include "drivers/hokuyo/scip.hpp"
 #include "platform/core/status.hpp"
@@ -39,12 +42,26 @@ struct Faults {
   bool timestamp_wrap = false;
 };
 
+// Laser scans of a recording in the wire's units: per step, mm or an
+// error code (+inf = code 1 "no object in the range", NaN = code 5 "other").
+struct RecordedScans {
+  std::vector<std::array<std::uint32_t, drivers::hokuyo::scip::kMaxSteps>> ranges_mm;
+  std::vector<std::array<std::uint32_t, drivers::hokuyo::scip::kMaxSteps>> intensities;  // 0 where not recorded
+};
+inline constexpr std::uint32_t kOtherErrorCode = 5;
+inline constexpr std::uint32_t kMaxRangeCodeMm = 65'000;  // beyond the UTM-30LX's 60 m reach: clamped
+// A scan's range [m] on the wire.
+std::uint32_t range_code_mm(float range_m);
+// Reads up to max_scans laser scans (rt/sensors/laser_scan) of an MCAP file.
+Result<std::shared_ptr<const RecordedScans>> load_recorded_scans(const std::string& mcap_path, std::size_t max_scans);
+
 struct EmulatorConfig {
   bool pty = true;
   bool tcp = false;
   std::uint16_t tcp_port = 0;  // 0 = ephemeral
   std::uint32_t start_time_ms = 0;
   Faults faults;
+  std::shared_ptr<const RecordedScans> recording;  // null = the synthetic room
 };
 
 // The synthetic room: the sensor at (0.5, 0.25) m in an 8 x 6 m box centred
@@ -58,7 +75,8 @@ TimeNs monotonic_ns();
 // The protocol engine of one link: host bytes in, reply bytes out.
 class ScipDevice {
  public:
-  ScipDevice(const Faults& faults, TimeNs epoch_ns, std::uint32_t start_time_ms);
+  ScipDevice(const Faults& faults, TimeNs epoch_ns, std::uint32_t start_time_ms,
+             std::shared_ptr<const RecordedScans> recording = nullptr);
   void input(std::string_view bytes, TimeNs now, std::string& out);
   // Appends the scans completed by `now` while streaming.
   void tick(TimeNs now, std::string& out);
@@ -74,6 +92,7 @@ class ScipDevice {
   void scan(TimeNs start_ns, std::string& out);
 
   Faults faults_;
+  std::shared_ptr<const RecordedScans> recording_;
   TimeNs epoch_ns_;
   std::uint32_t start_time_ms_;
   drivers::hokuyo::scip::LineParser parser_;

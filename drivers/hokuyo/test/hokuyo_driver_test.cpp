@@ -2,14 +2,21 @@
 // handshake, scans with known values, clock offset, every injected fault,
 // and the allocation-free read loop.
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <chrono>
 #include <cmath>
+#include <cstdio>
+#include <limits>
 #include <mutex>
+#include <string>
 #include <thread>
 #include <vector>
 
 #include "drivers/hokuyo/hokuyo_driver.hpp"
+#include "idl/topics.hpp"
+#include "laser_scan.h"
+#include "platform/record/recording.hpp"
 #include "tests/support/alloc_counter.hpp"
 #include "tools/scip_emulator/scip_emulator.hpp"
 
@@ -65,8 +72,10 @@ class Harness {
     for (std::uint32_t i = 0; ok && i < scip::kMaxSteps; ++i) {
       const std::uint32_t mm = emu::room_range_mm(i);
       const float r = s.ranges_m()[i];
-      ok = mm < scip::kMinValidRangeMm ? std::isnan(r) : r == static_cast<float>(mm) / 1000.0f;
-      if (ok && !s.intensities().empty()) ok = std::isnan(r) || s.intensities()[i] == static_cast<float>(emu::room_intensity(i));
+      ok = mm == scip::kNoObjectInRangeCode ? std::isinf(r) && r > 0
+           : mm < scip::kMinValidRangeMm    ? std::isnan(r)
+                                            : r == static_cast<float>(mm) / 1000.0f;
+      if (ok && !s.intensities().empty()) ok = !std::isfinite(r) || s.intensities()[i] == static_cast<float>(emu::room_intensity(i));
     }
     if (!ok) ++wrong_values;
   }
@@ -340,6 +349,83 @@ TEST(ClockMapper, EstimatesDriftFromArrivalMinima) {
     m.observe(ms, static_cast<TimeNs>(ms * kMs + 5 * kMs + static_cast<std::int64_t>(drift_ns) + latency), 200);
   }
   EXPECT_NEAR(m.drift_ppm(), kDriftPpm, 2.0);
+}
+
+// The emulator plays a recording's scans: ranges come back as recorded
+// (to the mm), no echo as +inf, an unmeasurable step as NaN.
+TEST(HokuyoDriver, PlaysARecordingsScansThroughTheWire) {
+  const std::string path = ::testing::TempDir() + "/hokuyo_recording_" + std::to_string(::getpid()) + ".mcap";
+  constexpr std::size_t kScans = 3;
+  auto recorded_m = [](std::size_t k, std::size_t i) -> float {
+    if (i % 50 == 7) return std::numeric_limits<float>::infinity();   // sky
+    if (i % 50 == 9) return std::numeric_limits<float>::quiet_NaN();  // glare
+    if (i % 50 == 11) return 0.005f;                                  // too near: an error code
+    return 0.5f + 0.001f * static_cast<float>((i * 7 + k * 131) % 20000);
+  };
+  {
+    record::TopicWriter w;
+    ASSERT_TRUE(w.open(path, mcap::WriterOptions{}).is_ok());
+    for (std::size_t k = 0; k < kScans; ++k) {
+      msg::LaserScan s;
+      s.timestamp_sample(1'000'000'000ULL + k * 25 * kMs);
+      s.timestamp(s.timestamp_sample() + kMs);
+      s.ranges_m().resize(scip::kMaxSteps);
+      for (std::size_t i = 0; i < scip::kMaxSteps; ++i) s.ranges_m()[i] = recorded_m(k, i);
+      ASSERT_TRUE(w.write(msgs::topic_info(msgs::TopicId::laser_scan), &s).is_ok());
+    }
+    ASSERT_TRUE(w.close().is_ok());
+  }
+  auto rec = emu::load_recorded_scans(path, 100);
+  ASSERT_TRUE(rec.is_ok()) << rec.status().to_string();
+  ASSERT_EQ((*rec)->ranges_mm.size(), kScans);
+  EXPECT_EQ((*rec)->ranges_mm[0][7], scip::kNoObjectInRangeCode);
+  EXPECT_FALSE(emu::load_recorded_scans(path + ".missing", 100).is_ok());
+
+  emu::EmulatorConfig ecfg;
+  ecfg.recording = *rec;
+  auto e = emu::Emulator::start(ecfg);
+  ASSERT_TRUE(e.is_ok()) << e.status().to_string();
+  SerialTransport transport((*e)->pty_path());
+  SteadyClock clock;
+  std::mutex mu;
+  std::vector<std::vector<float>> got;
+  HokuyoDriver driver(DriverConfig{}, transport, clock, [&](const msg::LaserScan& s) {
+    std::lock_guard lock(mu);
+    if (got.size() < 2 * kScans) got.emplace_back(s.ranges_m().begin(), s.ranges_m().end());
+  });
+  std::thread t([&] { driver.run(); });
+  const auto end = std::chrono::steady_clock::now() + std::chrono::seconds(5);
+  while (std::chrono::steady_clock::now() < end) {
+    {
+      std::lock_guard lock(mu);
+      if (got.size() >= 2 * kScans) break;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+  driver.request_stop();
+  t.join();
+  std::lock_guard lock(mu);
+  ASSERT_EQ(got.size(), 2 * kScans);
+  // The scans arrive in the recording's order, looping: find the phase.
+  std::size_t phase = kScans;
+  for (std::size_t k = 0; k < kScans; ++k) {
+    if (std::fabs(got[0][0] - recorded_m(k, 0)) < 1e-3f) phase = k;
+  }
+  ASSERT_LT(phase, kScans);
+  for (std::size_t j = 0; j < got.size(); ++j) {
+    const std::size_t k = (phase + j) % kScans;
+    for (std::size_t i = 0; i < scip::kMaxSteps; ++i) {
+      const float want = recorded_m(k, i), r = got[j][i];
+      if (std::isinf(want)) {
+        ASSERT_TRUE(std::isinf(r) && r > 0) << j << " " << i;
+      } else if (std::isnan(want) || want < 0.02f) {
+        ASSERT_TRUE(std::isnan(r)) << j << " " << i;
+      } else {
+        ASSERT_NEAR(r, want, 0.0006f) << j << " " << i;
+      }
+    }
+  }
+  std::remove(path.c_str());
 }
 
 }  // namespace

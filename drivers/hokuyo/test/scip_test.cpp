@@ -118,7 +118,7 @@ std::string full_scan(bool intensity, std::uint32_t ts, std::vector<std::uint32_
   ranges.resize(kMaxSteps);
   std::vector<std::uint32_t> inten(kMaxSteps);
   for (std::uint32_t i = 0; i < kMaxSteps; ++i) {
-    ranges[i] = i % 97 == 0 ? 7 : 100 + i * 27;
+    ranges[i] = i % 97 == 0 ? 7 : i % 89 == 0 ? kNoObjectInRangeCode : 100 + i * 27;
     inten[i] = 3000 + i;
   }
   ScanRequest req;
@@ -157,7 +157,10 @@ TEST(ScipScan, FullMeScanRoundTripInRandomChunks) {
   EXPECT_EQ(scan.timestamp_ms, 0xFFFFFEu);
   ASSERT_TRUE(scan.has_intensity);
   for (std::size_t i = 0; i < kMaxSteps; ++i) {
-    if (ranges[i] < kMinValidRangeMm) {
+    if (ranges[i] == kNoObjectInRangeCode) {
+      EXPECT_TRUE(std::isinf(scan.ranges_m[i]) && scan.ranges_m[i] > 0) << i;  // no echo: free
+      EXPECT_TRUE(std::isnan(scan.intensities[i])) << i;
+    } else if (ranges[i] < kMinValidRangeMm) {
       EXPECT_TRUE(std::isnan(scan.ranges_m[i])) << i;
     } else {
       EXPECT_FLOAT_EQ(scan.ranges_m[i], static_cast<float>(ranges[i]) / 1000.0f) << i;
