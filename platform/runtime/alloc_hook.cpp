@@ -13,6 +13,8 @@
 // in a fixed registry (any thread, any scope) and frees everything else.
 #include "platform/runtime/alloc_hook.hpp"
 
+#include <cassert>
+
 #include <cstdlib>
 #include <cstring>
 #include <new>
@@ -104,6 +106,15 @@ std::size_t FixedPool::slab_bytes(const std::array<std::size_t, kClassCount>& bl
 }
 
 FixedPool::FixedPool(const std::array<std::size_t, kClassCount>& blocks_per_class) {
+  pthread_mutexattr_t attr;
+  pthread_mutexattr_init(&attr);
+  priority_inheritance_ = pthread_mutexattr_setprotocol(&attr, PTHREAD_PRIO_INHERIT) == 0;
+  if (pthread_mutex_init(&mutex_, &attr) != 0) {
+    // Only a refused protocol can fail here: fall back to a default mutex.
+    priority_inheritance_ = false;
+    pthread_mutex_init(&mutex_, nullptr);
+  }
+  pthread_mutexattr_destroy(&attr);
   slab_size_ = slab_bytes(blocks_per_class);
   // Through the counting operator new: the slab is charged to the caller's budget.
   // Never from another pool: the request is always larger than a block.
@@ -140,6 +151,7 @@ FixedPool::~FixedPool() {
     // free() see a pointer malloc never returned.
     g_orphan_slabs[slot_] = slab_;
     g_pool_slots[slot_].pool.store(kOrphan, std::memory_order_release);
+    pthread_mutex_destroy(&mutex_);
     return;
   }
   if (slot_ >= 0) {
@@ -150,13 +162,19 @@ FixedPool::~FixedPool() {
   }
   RIVERMAP_UNPOISON(slab_, slab_size_);
   ::operator delete(slab_);
+  pthread_mutex_destroy(&mutex_);
 }
 
 void FixedPool::lock() const noexcept {
-  while (lock_.test_and_set(std::memory_order_acquire)) {
-  }
+  // Cannot fail on a valid, non-recursive mutex that this thread does not hold
+  // (the pool never calls out while holding it).
+  [[maybe_unused]] const int rc = pthread_mutex_lock(&mutex_);
+  assert(rc == 0);
 }
-void FixedPool::unlock() const noexcept { lock_.clear(std::memory_order_release); }
+void FixedPool::unlock() const noexcept {
+  [[maybe_unused]] const int rc = pthread_mutex_unlock(&mutex_);
+  assert(rc == 0);
+}
 
 void* FixedPool::allocate(std::size_t size) noexcept {
   if (size > kMaxBlockBytes) return nullptr;

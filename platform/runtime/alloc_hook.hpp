@@ -2,6 +2,8 @@
 // (alloc_hook.cpp, linked into every rivermap binary).
 #pragma once
 
+#include <pthread.h>
+
 #include <array>
 #include <atomic>
 #include <cstddef>
@@ -38,9 +40,13 @@ std::uint64_t thread_pool_allocation_count();
 // arrays): one slab allocated at construction (counted like any heap
 // allocation, so it is charged to the configuring module's budget), cut into
 // fixed size classes with one free list each. allocate/deallocate are O(1).
-// A short spinlock guards the free lists, so a block may be freed on any
-// thread (e.g. a tree destroyed off its stepping thread); it is uncontended in
-// the intended use (one tree, one thread). The pool registers itself in a
+// A priority-inheritance mutex guards the free lists, so a block may be freed
+// on any thread (e.g. a tree destroyed off its stepping thread). It is
+// uncontended in the intended use (one tree, one thread) and then costs one
+// atomic exchange each way; it is not a spinlock because under SCHED_FIFO a
+// high-priority thread spinning on a lock held by a preempted lower-priority
+// one would never let it run (priority inversion): with PTHREAD_PRIO_INHERIT
+// the holder runs at the waiter's priority until it unlocks. The pool registers itself in a
 // small fixed global registry (kMaxPools) so that operator delete returns its
 // blocks to it whatever scope is active. The pool must outlive its blocks.
 class FixedPool {
@@ -78,6 +84,9 @@ class FixedPool {
   std::size_t high_water(std::size_t cls) const { return high_water_[cls].load(std::memory_order_relaxed); }
   // Requests that found their class exhausted (served by the heap instead).
   std::uint64_t overflow_count() const { return overflows_.load(std::memory_order_relaxed); }
+  // True when the free-list mutex inherits priority (false only where the
+  // C library refuses PTHREAD_PRIO_INHERIT; the pool then uses a plain mutex).
+  bool priority_inheritance() const { return priority_inheritance_; }
 
  private:
   struct FreeBlock {
@@ -97,7 +106,8 @@ class FixedPool {
   std::array<std::atomic<std::size_t>, kClassCount> in_use_{};
   std::array<std::atomic<std::size_t>, kClassCount> high_water_{};
   std::atomic<std::uint64_t> overflows_{0};
-  mutable std::atomic_flag lock_ = ATOMIC_FLAG_INIT;
+  mutable pthread_mutex_t mutex_;  // PTHREAD_PRIO_INHERIT (see the class comment)
+  bool priority_inheritance_ = false;
   int slot_ = -1;
 };
 

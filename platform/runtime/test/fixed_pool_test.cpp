@@ -125,6 +125,9 @@ TEST(FixedPool, ConcurrentAllocateAndFreeFromTwoThreads) {
   a.join();
   b.join();
   EXPECT_EQ(pool.in_use(0), 0u);
+  // The free lists' lock is a priority-inheritance mutex, not a spinlock: a
+  // SCHED_FIFO module thread waiting on it lifts a preempted holder.
+  EXPECT_TRUE(pool.priority_inheritance());
 }
 
 TEST(FixedPool, LargeAllocationsStillGoToTheHeap) {
