@@ -34,3 +34,8 @@ rivermap_test(calibrate_laser_cli_test SOURCES cli/calibrate_laser_cli_test.cpp 
 target_compile_definitions(calibrate_laser_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>")
 add_dependencies(calibrate_laser_cli_test rivermap)
 
+# `rivermap probe` against the SCIP emulator and stand-ins for broken devices (no fixture).
+rivermap_test(probe_cli_test SOURCES cli/probe_cli_test.cpp DEPS rivermap_scip_emulator PROPERTIES TIMEOUT 120)
+target_compile_definitions(probe_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>")
+add_dependencies(probe_cli_test rivermap)
+

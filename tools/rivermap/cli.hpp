@@ -16,6 +16,7 @@ enum ExitCode : int {
   kExitUsage = 2,       // bad command line: unknown option, unknown topic
   kExitInput = 3,       // input file missing, unreadable, truncated beyond use or corrupt
   kExitConfig = 4,      // config rejected
+  kExitDevice = 5,      // a device is absent, refused access, or is not the device its URI names
 };
 
 int exit_code_for(const Status& st);
@@ -30,6 +31,7 @@ int cmd_safe_velocity(const std::vector<std::string>& args);
 int cmd_eval(const std::vector<std::string>& args);
 int cmd_import(const std::vector<std::string>& args);
 int cmd_calibrate_laser(const std::vector<std::string>& args);
+int cmd_probe(const std::vector<std::string>& args);
 
 // The bundled default mission (the simulator's smoke mission, fixed seed):
 // generated on first use and cached (RIVERMAP_CACHE_DIR, else

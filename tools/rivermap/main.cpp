@@ -27,9 +27,11 @@ commands:
         convert a EuRoC ASL folder (stereo, IMU, ground truth) into a recording
   calibrate-laser FILE.mcap [--pose-topic T] [--start S] [--duration S] [--json]
         estimate the laser mount T_m from the crispness of the registered cloud
+  probe URI [--count N] [--timeout S] [--out FILE.mcap] [--json]
+        open one device (scip+serial, scip+tcp, aravis, v4l2, gpiod) and print what arrives
 
 `rivermap <command> --help` describes each command.
-exit codes: 0 ok, 1 job failed, 2 usage, 3 bad input file, 4 bad config
+exit codes: 0 ok, 1 job failed, 2 usage, 3 bad input file, 4 bad config, 5 device unavailable
 )";
 
 }  // namespace
@@ -50,6 +52,7 @@ int main(int argc, char** argv) {
   if (command == "eval") return rivermap::cli::cmd_eval(args);
   if (command == "import") return rivermap::cli::cmd_import(args);
   if (command == "calibrate-laser") return rivermap::cli::cmd_calibrate_laser(args);
+  if (command == "probe") return rivermap::cli::cmd_probe(args);
   std::fprintf(stderr, "rivermap: unknown command '%s'\n%s", command.c_str(), kUsage);
   return rivermap::cli::kExitUsage;
 }
