@@ -1,2 +1,6 @@
-# drivers/: hardware seams (Hokuyo SCIP 2.0, GPIO encoder, V4L2, Aravis) arrive with issue 7.
+# drivers/: hardware seams. Each driver talks to the OS through a thin seam
+# (transport, line source, ioctl, camera API) that tests replace with a fake
+# or an emulator.
 add_subdirectory(hokuyo)
+add_subdirectory(gpio_encoder)
+add_subdirectory(v4l2_camera)
