@@ -39,3 +39,9 @@ rivermap_test(probe_cli_test SOURCES cli/probe_cli_test.cpp DEPS rivermap_scip_e
 target_compile_definitions(probe_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>")
 add_dependencies(probe_cli_test rivermap)
 
+# `rivermap fly` with the SCIP emulator, the motor emulator and a replay of the fixture mission.
+rivermap_test(fly_cli_test SOURCES cli/fly_cli_test.cpp DEPS rivermap_scip_emulator rivermap_record
+              PROPERTIES TIMEOUT 180 FIXTURES_REQUIRED cli_mission)
+target_compile_definitions(fly_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
+                                                RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}")
+add_dependencies(fly_cli_test rivermap)

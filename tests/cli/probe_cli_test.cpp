@@ -124,6 +124,31 @@ TEST(ProbeCli, ADeviceThatIsNotThereExits5NamingIt) {
   EXPECT_NE(t.out.find("127.0.0.1:1"), std::string::npos) << t.out;
 }
 
+TEST(ProbeCli, AV4l2NodeThatIsNotThereOrNotACameraExits5) {
+  const CliRun r = probe("v4l2:///dev/video99 --count 1 --timeout 2");
+  EXPECT_EQ(r.code, cli::kExitDevice) << r.out;
+  EXPECT_NE(r.out.find("/dev/video99"), std::string::npos) << r.out;
+  const CliRun n = probe("v4l2:///dev/null --count 1 --timeout 2");  // a character device, not V4L2
+  EXPECT_EQ(n.code, cli::kExitDevice) << n.out;
+  EXPECT_EQ(probe("v4l2:///dev/video0?colour=red").code, cli::kExitUsage);
+}
+
+TEST(ProbeCli, TheMotorEmulatorThroughTheEncoderDriver) {
+  // 1 rev/s, 1024 counts: an angle every 10 ms of edge time (the driver's default).
+  const CliRun r = probe("'gpiod+sim://?a=0&b=1&index=2&laser_sync=3&cpr=1024&rev_hz=1' --count 50 --json", false);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("\"kind\": \"encoder\""), std::string::npos) << r.out;
+  EXPECT_EQ(json_value(r.out, "messages"), 50);
+  EXPECT_NEAR(json_value(r.out, "rate_hz"), 100.0, 10.0) << r.out;
+  EXPECT_EQ(json_value(r.out, "counts_per_rev"), 1024) << r.out;
+  EXPECT_NE(r.out.find("\"errors\": {}"), std::string::npos) << r.out;
+  // No gpiochip on this machine (or not this one): a clear device error.
+  const CliRun c = probe("'gpiod://gpiochip9?a=17&b=18&index=27' --count 1 --timeout 2");
+  EXPECT_EQ(c.code, cli::kExitDevice) << c.out;
+  EXPECT_NE(c.out.find("gpiochip9"), std::string::npos) << c.out;
+  EXPECT_EQ(probe("'gpiod://gpiochip0?a=17&z=3'").code, cli::kExitUsage);
+}
+
 TEST(ProbeCli, PermissionDeniedExits5) {
   // Root opens any file: then the probe runs as nobody (setpriv, util-linux).
   std::string as_user;

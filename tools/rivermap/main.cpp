@@ -29,6 +29,8 @@ commands:
         estimate the laser mount T_m from the crispness of the registered cloud
   probe URI [--count N] [--timeout S] [--out FILE.mcap] [--json]
         open one device (scip+serial, scip+tcp, aravis, v4l2, gpiod) and print what arrives
+  fly --config FILE [--duration S] [--out DIR]
+        drivers -> modules -> DDS at real time, devices from the config
 
 `rivermap <command> --help` describes each command.
 exit codes: 0 ok, 1 job failed, 2 usage, 3 bad input file, 4 bad config, 5 device unavailable
@@ -53,6 +55,7 @@ int main(int argc, char** argv) {
   if (command == "import") return rivermap::cli::cmd_import(args);
   if (command == "calibrate-laser") return rivermap::cli::cmd_calibrate_laser(args);
   if (command == "probe") return rivermap::cli::cmd_probe(args);
+  if (command == "fly") return rivermap::cli::cmd_fly(args);
   std::fprintf(stderr, "rivermap: unknown command '%s'\n%s", command.c_str(), kUsage);
   return rivermap::cli::kExitUsage;
 }

@@ -11,12 +11,19 @@
 #include <memory>
 #include <optional>
 
+#include "drivers/gpio_encoder/gpio_encoder_driver.hpp"
+#include "drivers/gpio_encoder/line_source.hpp"
 #include "drivers/hokuyo/hokuyo_driver.hpp"
 #include "drivers/hokuyo/transport.hpp"
+#include "drivers/v4l2_camera/v4l2_camera.hpp"
+#include "drivers/v4l2_camera/v4l2_device.hpp"
+#include "image.h"
 #include "idl/topics.hpp"
 #include "laser_scan.h"
 #include "platform/clock/clock.hpp"
 #include "platform/record/recording.hpp"
+#include "tools/motor_emulator/motor_line_source.hpp"
+#include "encoder.h"
 
 namespace rivermap::cli {
 
@@ -103,6 +110,153 @@ Result<ProbeReport> probe_scip(const std::string& uri, const UriParts& parts, co
   return rep;
 }
 
+// ---- cameras ----------------------------------------------------------------------
+
+const char* encoding_name(msg::PixelEncoding e) {
+  switch (e) {
+    case msg::PIXEL_ENCODING_MONO8: return "mono8";
+    case msg::PIXEL_ENCODING_MONO16: return "mono16";
+    case msg::PIXEL_ENCODING_RGB8: return "rgb8";
+    case msg::PIXEL_ENCODING_BGR8: return "bgr8";
+    case msg::PIXEL_ENCODING_BAYER_RGGB8: return "bayer_rggb8";
+    case msg::PIXEL_ENCODING_UNKNOWN: break;
+  }
+  return "unknown";
+}
+
+// Counts an image into the report (and prints and records it).
+void take_image(const msg::Image& im, const ProbeOptions& opt, ProbeReport& rep, record::TopicWriter* writer,
+                Status& write_error) {
+  if (rep.messages >= static_cast<std::uint64_t>(opt.count)) return;
+  const auto t = static_cast<std::uint64_t>(im.timestamp_sample());
+  const msg::ImagePlane& p = im.plane();
+  if (rep.messages == 0) {
+    rep.first_t_ns = t;
+    rep.first = {{"width", std::to_string(p.width_px())},
+                 {"height", std::to_string(p.height_px())},
+                 {"encoding", std::string("\"") + encoding_name(p.encoding()) + "\""},
+                 {"stride_bytes", std::to_string(p.stride_bytes())},
+                 {"frame_seq", std::to_string(im.frame_seq())}};
+  }
+  rep.last_t_ns = t;
+  ++rep.messages;
+  if (opt.print_messages) {
+    std::printf("image %4llu  t %9.4f s  seq %u  %ux%u %s  %zu bytes\n", static_cast<unsigned long long>(rep.messages),
+                static_cast<double>(t) * kNsToS, im.frame_seq(), p.width_px(), p.height_px(),
+                encoding_name(p.encoding()), p.data().size());
+  }
+  if (writer != nullptr && write_error) write_error = writer->write(msgs::topic_info(msgs::TopicId::camera_image), &im);
+}
+
+Result<ProbeReport> probe_v4l2(const std::string& uri, const ProbeOptions& opt, record::TopicWriter* writer) {
+  using namespace drivers::v4l2_camera;
+  Result<CameraConfig> cfg = parse_uri(uri);
+  if (!cfg) return Status(ErrorCode::kInvalidArgument, cfg.status().message());
+  ProbeReport rep;
+  rep.uri = uri;
+  rep.kind = "image";
+  const SteadyClock clock(0);
+  Status write_error = Status::ok();
+  LinuxV4l2Device device;
+  V4l2Camera camera(*cfg, device, clock, [&](const msg::Image& im) { take_image(im, opt, rep, writer, write_error); });
+  if (Status st = camera.open(); !st) return Status(ErrorCode::kUnavailable, st.message());
+  if (Status st = camera.start(); !st) return Status(ErrorCode::kUnavailable, st.message());
+  rep.device = describe(camera.format());
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(opt.timeout_s);
+  while (rep.messages < static_cast<std::uint64_t>(opt.count) && std::chrono::steady_clock::now() < deadline) {
+    if (!camera.poll_once(kPollSliceMs)) break;
+  }
+  camera.stop();
+  const CameraHealth h = camera.health();
+  const std::pair<const char*, std::uint64_t> counts[] = {
+      {"dropped", h.dropped},     {"error_frames", h.error_frames}, {"short_frames", h.short_frames},
+      {"timeouts", h.timeouts},   {"restarts", h.restarts},         {"reconnects", h.reconnects},
+      {"io_errors", h.io_errors}, {"non_monotonic_stamps", h.non_monotonic_stamps}};
+  for (const auto& [k, n] : counts) {
+    if (n > 0) rep.errors[k] = n;
+  }
+  if (!write_error) return write_error;
+  return rep;
+}
+
+// ---- sweep encoder (GPIO) -----------------------------------------------------------
+
+// gpiod://... on the board's gpiochip, or gpiod+sim://... (the motor emulator).
+Result<ProbeReport> probe_gpiod(const std::string& uri, const ProbeOptions& opt, record::TopicWriter* writer) {
+  namespace gpio = drivers::gpio_encoder;
+  gpio::DriverConfig cfg;
+  std::unique_ptr<gpio::LineSource> source;
+  if (uri.rfind("gpiod+sim://", 0) == 0) {
+    Result<tools::motor_emulator::MotorConfig> mc = tools::motor_emulator::parse_motor_uri(uri);
+    if (!mc) return mc.status();
+    cfg = tools::motor_emulator::driver_config(*mc);
+    source = std::make_unique<tools::motor_emulator::MotorLineSource>(*mc);
+  } else {
+    Result<gpio::DriverConfig> c = gpio::parse_gpiod_uri(uri);
+    if (!c) return Status(ErrorCode::kInvalidArgument, c.status().message());
+    cfg = *c;
+    source = std::make_unique<gpio::GpiodLineSource>(cfg.chip);
+  }
+  ProbeReport rep;
+  rep.uri = uri;
+  rep.kind = "encoder";
+  const SteadyClock clock(0);
+  Status write_error = Status::ok();
+  std::uint64_t sync_pulses = 0;
+  gpio::GpioEncoderDriver driver(
+      cfg, *source, clock,
+      [&](const msg::EncoderAngle& a) {
+        if (rep.messages >= static_cast<std::uint64_t>(opt.count)) return;
+        const auto t = static_cast<std::uint64_t>(a.timestamp_sample());
+        if (rep.messages == 0) {
+          rep.first_t_ns = t;
+          rep.first = {{"angle_rad", json_number(a.angle_rad())},
+                       {"angular_velocity_rad_s", json_number(a.angular_velocity_rad_s())},
+                       {"count", std::to_string(a.count())},
+                       {"counts_per_rev", std::to_string(a.counts_per_rev())},
+                       {"indexed", a.indexed() ? "true" : "false"}};
+        }
+        rep.last_t_ns = t;
+        ++rep.messages;
+        if (opt.print_messages) {
+          std::printf("angle %4llu  t %9.4f s  %8.4f rad  %8.3f rad/s  count %d  revolutions %u%s\n",
+                      static_cast<unsigned long long>(rep.messages), static_cast<double>(t) * kNsToS,
+                      static_cast<double>(a.angle_rad()), static_cast<double>(a.angular_velocity_rad_s()), a.count(),
+                      a.revolutions(), a.indexed() ? "" : "  (not indexed)");
+        }
+        if (writer != nullptr && write_error) {
+          write_error = writer->write(msgs::topic_info(msgs::TopicId::sweep_encoder), &a);
+        }
+      },
+      [&](const msg::SyncPulse& p) {
+        ++sync_pulses;
+        if (writer != nullptr && write_error) write_error = writer->write(msgs::topic_info(msgs::TopicId::sync_pulse), &p);
+      });
+  if (Status st = driver.start(); !st) return Status(ErrorCode::kUnavailable, st.message());
+  rep.device = source->name() + ", " + std::to_string(cfg.decoder.counts_per_rev) + " counts/rev";
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(opt.timeout_s);
+  Status poll_status;
+  while (rep.messages < static_cast<std::uint64_t>(opt.count) && std::chrono::steady_clock::now() < deadline) {
+    poll_status = driver.poll_once(kPollSliceMs);
+    if (!poll_status) break;
+  }
+  driver.stop();
+  const gpio::DriverHealth h = driver.health();
+  const std::pair<const char*, std::uint64_t> counts[] = {{"missed_edges", h.illegal_transitions},
+                                                          {"bounces", h.bounces_filtered},
+                                                          {"index_errors", h.index_errors},
+                                                          {"stalls", h.stalls},
+                                                          {"sync_glitches", h.glitches},
+                                                          {"source_errors", h.source_errors}};
+  for (const auto& [k, n] : counts) {
+    if (n > 0) rep.errors[k] = n;
+  }
+  if (sync_pulses > 0) rep.first.emplace_back("sync_pulses", std::to_string(sync_pulses));
+  if (!poll_status) return Status(ErrorCode::kUnavailable, poll_status.message());
+  if (!write_error) return write_error;
+  return rep;
+}
+
 }  // namespace
 
 Result<ProbeReport> run_probe(const std::string& uri, const ProbeOptions& opt) {
@@ -118,6 +272,8 @@ Result<ProbeReport> run_probe(const std::string& uri, const ProbeOptions& opt) {
   Result<ProbeReport> rep = Status(ErrorCode::kInvalidArgument, uri + ": unknown scheme '" + parts->scheme +
                                                                     "' (scip+serial, scip+tcp, aravis, v4l2, gpiod)");
   if (parts->scheme == "scip+serial" || parts->scheme == "scip+tcp") rep = probe_scip(uri, *parts, opt, writer.get());
+  if (parts->scheme == "v4l2") rep = probe_v4l2(uri, opt, writer.get());
+  if (parts->scheme == "gpiod" || parts->scheme == "gpiod+sim") rep = probe_gpiod(uri, opt, writer.get());
   if (writer) {
     if (Status st = writer->close(); !st && rep) return Status(ErrorCode::kIo, "cannot write " + opt.out_path + ": " + st.message());
   }

@@ -1,0 +1,162 @@
+// `rivermap fly` end to end on this machine: the SCIP emulator plays the
+// fixture mission's laser scans over 127.0.0.1 TCP, the motor emulator turns
+// the sweep encoder, and the pose, IMU and GPS are replayed from the same
+// recording in step (hardware in the loop). The modules run on their threads
+// over loopback DDS for a few seconds.
+#include <gtest/gtest.h>
+
+#include <cstdio>
+#include <fstream>
+#include <string>
+
+#include "idl/topics.hpp"
+#include "platform/record/recording.hpp"
+#include "tests/cli/cli_support.hpp"
+#include "velocity_limits.h"
+#include "tools/rivermap/cli.hpp"
+#include "tools/scip_emulator/scip_emulator.hpp"
+
+namespace rivermap {
+namespace {
+
+namespace emu = tools::scip_emulator;
+using test::CliRun;
+
+const std::string kMission = RIVERMAP_TEST_MISSION;
+
+std::string tmpdir() {
+  static const std::string dir = test::temp_dir("fly_cli_test");
+  return dir;
+}
+
+std::string slurp(const std::string& path) {
+  std::ifstream f(path);
+  return std::string((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+}
+
+long json_number(const std::string& json, const std::string& key) {
+  const std::size_t at = json.find(key);
+  if (at == std::string::npos) return -1;
+  return std::stol(json.substr(at + key.size()));
+}
+
+// The module's entry of summary.json.
+std::string module_entry(const std::string& json, const std::string& name) {
+  const std::size_t at = json.find("{\"name\": \"" + name + "\"");
+  if (at == std::string::npos) return "";
+  return json.substr(at, json.find('}', at) - at);
+}
+
+std::string write_config(const std::string& name, const std::string& laser, const std::string& encoder,
+                         double duration_s) {
+  const std::string path = tmpdir() + "/" + name + ".yaml";
+  std::ofstream f(path);
+  f << "fly:\n"
+    << "  laser: " << laser << "\n"
+    << "  encoder: \"" << encoder << "\"\n"
+    << "  replay: '" << kMission << "'\n"
+    << "  replay_topics: [rt/gt/pose, rt/sensors/imu, rt/sensors/gps, rt/sensors/altimeter]\n"
+    << "  duration_s: " << duration_s << "\n";
+  return path;
+}
+
+std::unique_ptr<emu::Emulator> laser_emulator(std::uint32_t stall_after_scans = 0) {
+  auto rec = emu::load_recorded_scans(kMission, 40 * 30);
+  EXPECT_TRUE(rec.is_ok()) << rec.status().to_string();
+  if (!rec.is_ok()) return nullptr;
+  emu::EmulatorConfig cfg;
+  cfg.pty = false;
+  cfg.tcp = true;
+  cfg.recording = *rec;
+  cfg.faults.stall_after_scans = stall_after_scans;
+  cfg.faults.stall_ms = 60'000;
+  auto e = emu::Emulator::start(cfg);
+  EXPECT_TRUE(e.is_ok()) << e.status().to_string();
+  return e.is_ok() ? std::move(e.value()) : nullptr;
+}
+
+TEST(FlyCli, DriversFeedTheModulesOverDds) {
+  auto e = laser_emulator();
+  ASSERT_NE(e, nullptr);
+  const std::string cfg = write_config("fly", "scip+tcp://127.0.0.1:" + std::to_string(e->tcp_port()),
+                                       "gpiod+sim://?a=0&b=1&index=2&laser_sync=3&cpr=4096&rev_hz=1", 4.0);
+  const std::string out = tmpdir() + "/fly";
+  const CliRun r = test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly --config '" + cfg + "' --out '" + out + "'");
+  ASSERT_EQ(r.code, 0) << r.out;
+  const std::string json = slurp(out + "/summary.json");
+  EXPECT_NE(json.find("\"mode\": \"fly\""), std::string::npos) << json;
+  // ~160 scans in 4 s at 40 Hz reach the registration, which publishes a cloud per scan.
+  const long scans = json_number(module_entry(json, "laser_registration"), "\"steps\": ");
+  EXPECT_GE(scans, 100) << json;
+  EXPECT_GE(json_number(json, "\"rt/perception/registered_cloud\": "), 80) << json;
+  EXPECT_GE(json_number(json, "\"rt/safety/velocity_limits\": "), 20) << json;
+  // The drivers' notes: scans from the laser, edges and sync pulses from the encoder.
+  EXPECT_NE(json.find("laser scip+tcp://127.0.0.1:"), std::string::npos) << json;
+  EXPECT_NE(json.find(" index pulses, 0 missed, 0 stalls"), std::string::npos) << json;
+  EXPECT_NE(json.find("laser sync"), std::string::npos) << json;
+}
+
+TEST(FlyCli, AStalledSweepMotorZeroesTheLimits) {
+  auto e = laser_emulator();
+  ASSERT_NE(e, nullptr);
+  const std::string cfg =
+      write_config("stall", "scip+tcp://127.0.0.1:" + std::to_string(e->tcp_port()),
+                   "gpiod+sim://?a=0&b=1&index=2&cpr=4096&rev_hz=1&stall_after_s=1.5", 4.0);
+  const std::string out = tmpdir() + "/stall";
+  const CliRun r = test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly --config '" + cfg + "' --out '" + out + "'");
+  ASSERT_EQ(r.code, 0) << r.out;
+  const std::string json = slurp(out + "/summary.json");
+  EXPECT_NE(json.find(" 1 stalls"), std::string::npos) << json;  // the encoder driver saw it
+  EXPECT_NE(module_entry(json, "laser_registration").find("sweep not turning"), std::string::npos) << json;
+  // The limits the safety module published in the last 1.5 s of the flight
+  // (the motor stopped 2.5 s before its end) are all fail-safe zeros.
+  const long end_ns = json_number(json, "\"mission_end_ns\": ");
+  constexpr long kDrainNs = 1'500'000'000;  // the session's drain after the drivers stop
+  const auto flight_end_ns = static_cast<std::uint64_t>(end_ns - kDrainNs);
+  record::McapInput in;
+  ASSERT_TRUE(in.open(out + "/outputs.mcap").is_ok());
+  runtime::InputSource::Item item{};
+  msg::VelocityLimits lim;
+  int late = 0, late_zero = 0;
+  while (in.next(item)) {
+    if (item.topic != msgs::TopicId::velocity_limits) continue;
+    ASSERT_TRUE(msgs::topic_info(item.topic).codec->deserialize(item.cdr, &lim).is_ok());
+    const std::uint64_t t = lim.timestamp_sample();
+    if (t + 1'500'000'000ULL < flight_end_ns || t > flight_end_ns) continue;
+    ++late;
+    bool zero = lim.fail_safe();
+    for (const float v : lim.max_speed_m_s()) zero = zero && v == 0.0f;
+    late_zero += zero ? 1 : 0;
+  }
+  EXPECT_GE(late, 10) << json;
+  EXPECT_EQ(late_zero, late) << json;
+}
+
+TEST(FlyCli, ALaserThatIsNotThereExits5AndBadConfigsExit4) {
+  const std::string cfg = write_config("nolaser", "scip+tcp://127.0.0.1:1", "gpiod+sim://", 1.0);
+  const CliRun r = test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly --config '" + cfg + "' --out '" +
+                                     tmpdir() + "/nolaser'");
+  EXPECT_EQ(r.code, cli::kExitDevice) << r.out;
+  EXPECT_NE(r.out.find("127.0.0.1:1"), std::string::npos) << r.out;
+  // A gpiochip that is not there (this machine has none).
+  const std::string chip = write_config("nochip", "scip+tcp://127.0.0.1:1", "gpiod://gpiochip9?a=1&b=2", 1.0);
+  const CliRun c = test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly --config '" + chip + "' --out '" +
+                                     tmpdir() + "/nochip'");
+  EXPECT_EQ(c.code, cli::kExitDevice) << c.out;
+  EXPECT_NE(c.out.find("gpiochip9"), std::string::npos) << c.out;
+  // Config errors name the key.
+  const std::string bad = tmpdir() + "/bad.yaml";
+  std::ofstream(bad) << "fly:\n  laser: ftp://x\n";
+  const CliRun b = test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly --config '" + bad + "'");
+  EXPECT_EQ(b.code, cli::kExitConfig) << b.out;
+  EXPECT_NE(b.out.find("fly.laser"), std::string::npos) << b.out;
+  std::ofstream(bad) << "fly:\n  replay_topics: [rt/nope]\n  replay: x.mcap\n";
+  const CliRun t = test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly --config '" + bad + "'");
+  EXPECT_EQ(t.code, cli::kExitConfig) << t.out;
+  EXPECT_NE(t.out.find("rt/nope"), std::string::npos) << t.out;
+  EXPECT_EQ(test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly").code, cli::kExitUsage);
+  EXPECT_EQ(test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly --config x --duration -1").code, cli::kExitUsage);
+}
+
+}  // namespace
+}  // namespace rivermap
