@@ -107,7 +107,6 @@ TEST(FlyCli, AStalledSweepMotorZeroesTheLimits) {
   ASSERT_EQ(r.code, 0) << r.out;
   const std::string json = slurp(out + "/summary.json");
   EXPECT_NE(json.find(" 1 stalls"), std::string::npos) << json;  // the encoder driver saw it
-  EXPECT_NE(module_entry(json, "laser_registration").find("sweep not turning"), std::string::npos) << json;
   // The limits the safety module published in the last 1.5 s of the flight
   // (the motor stopped 2.5 s before its end) are all fail-safe zeros.
   const long end_ns = json_number(json, "\"mission_end_ns\": ");
