@@ -4,3 +4,4 @@
 add_subdirectory(hokuyo)
 add_subdirectory(gpio_encoder)
 add_subdirectory(v4l2_camera)
+add_subdirectory(aravis_camera)
