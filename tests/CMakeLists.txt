@@ -45,3 +45,8 @@ rivermap_test(fly_cli_test SOURCES cli/fly_cli_test.cpp DEPS rivermap_scip_emula
 target_compile_definitions(fly_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
                                                 RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}")
 add_dependencies(fly_cli_test rivermap)
+
+# `rivermap posegraph` on g2o graphs the test writes (no fixture).
+rivermap_test(posegraph_cli_test SOURCES cli/posegraph_cli_test.cpp DEPS rivermap_state_estimator_core PROPERTIES TIMEOUT 120)
+target_compile_definitions(posegraph_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>")
+add_dependencies(posegraph_cli_test rivermap)

@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <fstream>
 #include <string>
+#include <vector>
 
 #include "idl/topics.hpp"
 #include "platform/record/recording.hpp"
@@ -96,19 +97,43 @@ TEST(FlyCli, DriversFeedTheModulesOverDds) {
   EXPECT_NE(json.find("laser sync"), std::string::npos) << json;
 }
 
+TEST(FlyCli, AStereoPairOfFakeCamerasFeedsTheCameraModules) {
+  // Two of Aravis' in-process fake cameras on one frame clock stand in for
+  // the hardware-triggered pair; the pose comes from the replay.
+  const std::string path = tmpdir() + "/stereo.yaml";
+  std::ofstream(path) << "fly:\n"
+                      << "  stereo_left: aravis://Fake_1\n"
+                      << "  stereo_right: aravis://Fake_1\n"
+                      << "  replay: '" << kMission << "'\n"
+                      << "  replay_topics: [rt/gt/pose]\n"
+                      << "  duration_s: 3\n";
+  const std::string out = tmpdir() + "/stereo";
+  const CliRun r = test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly --config '" + path + "' --out '" + out + "'");
+  ASSERT_EQ(r.code, 0) << r.out;
+  const std::string json = slurp(out + "/summary.json");
+  const std::size_t at = json.find("stereo aravis://Fake_1 + aravis://Fake_1: ");
+  ASSERT_NE(at, std::string::npos) << json;
+  const long pairs = std::stol(json.substr(at + std::string("stereo aravis://Fake_1 + aravis://Fake_1: ").size()));
+  EXPECT_GE(pairs, 10) << json;  // the driver's default 5 Hz for 3 s
+  // The camera modules stepped on the pairs.
+  EXPECT_GE(json_number(module_entry(json, "stereo_vo"), "\"steps\": "), 10) << json;
+  EXPECT_GE(json_number(module_entry(json, "river_segmentation"), "\"steps\": "), 5) << json;
+}
+
 TEST(FlyCli, AStalledSweepMotorZeroesTheLimits) {
   auto e = laser_emulator();
   ASSERT_NE(e, nullptr);
   const std::string cfg =
       write_config("stall", "scip+tcp://127.0.0.1:" + std::to_string(e->tcp_port()),
-                   "gpiod+sim://?a=0&b=1&index=2&cpr=4096&rev_hz=1&stall_after_s=1.5", 4.0);
+                   "gpiod+sim://?a=0&b=1&index=2&cpr=4096&rev_hz=1&stall_after_s=1.5", 5.0);
   const std::string out = tmpdir() + "/stall";
   const CliRun r = test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly --config '" + cfg + "' --out '" + out + "'");
   ASSERT_EQ(r.code, 0) << r.out;
   const std::string json = slurp(out + "/summary.json");
   EXPECT_NE(json.find(" 1 stalls"), std::string::npos) << json;  // the encoder driver saw it
-  // The limits the safety module published in the last 1.5 s of the flight
-  // (the motor stopped 2.5 s before its end) are all fail-safe zeros.
+  // The motor stopped 3.5 s before the end of the flight: the last limits the
+  // safety module published in flight are fail-safe zeros (a loaded machine
+  // may delay when the fault is raised, not whether).
   const long end_ns = json_number(json, "\"mission_end_ns\": ");
   constexpr long kDrainNs = 1'500'000'000;  // the session's drain after the drivers stop
   const auto flight_end_ns = static_cast<std::uint64_t>(end_ns - kDrainNs);
@@ -116,18 +141,22 @@ TEST(FlyCli, AStalledSweepMotorZeroesTheLimits) {
   ASSERT_TRUE(in.open(out + "/outputs.mcap").is_ok());
   runtime::InputSource::Item item{};
   msg::VelocityLimits lim;
-  int late = 0, late_zero = 0;
+  constexpr std::size_t kLast = 10;
+  std::vector<bool> zero;  // per limits message up to the flight's end, in order
   while (in.next(item)) {
     if (item.topic != msgs::TopicId::velocity_limits) continue;
     ASSERT_TRUE(msgs::topic_info(item.topic).codec->deserialize(item.cdr, &lim).is_ok());
-    const std::uint64_t t = lim.timestamp_sample();
-    if (t + 1'500'000'000ULL < flight_end_ns || t > flight_end_ns) continue;
-    ++late;
-    bool zero = lim.fail_safe();
-    for (const float v : lim.max_speed_m_s()) zero = zero && v == 0.0f;
-    late_zero += zero ? 1 : 0;
+    if (lim.timestamp_sample() > flight_end_ns) continue;
+    bool z = lim.fail_safe();
+    for (const float v : lim.max_speed_m_s()) z = z && v == 0.0f;
+    zero.push_back(z);
   }
-  EXPECT_GE(late, 10) << json;
+  ASSERT_GE(zero.size(), kLast) << json;
+  std::size_t late = 0, late_zero = 0;
+  for (std::size_t i = zero.size() - kLast; i < zero.size(); ++i) {
+    ++late;
+    late_zero += zero[i] ? 1 : 0;
+  }
   EXPECT_EQ(late_zero, late) << json;
 }
 

@@ -149,6 +149,24 @@ TEST(ProbeCli, TheMotorEmulatorThroughTheEncoderDriver) {
   EXPECT_EQ(probe("'gpiod://gpiochip0?a=17&z=3'").code, cli::kExitUsage);
 }
 
+TEST(ProbeCli, AravisInProcessFakeCamera) {
+  // Aravis' Fake interface, in the probe's own process: 512 x 512 frames at
+  // the driver's default 5 Hz, BayerRG8 (the simulator's encoding).
+  const CliRun r = probe("aravis://Fake_1 --count 10 --json", false);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("\"kind\": \"image\""), std::string::npos) << r.out;
+  EXPECT_EQ(json_value(r.out, "messages"), 10);
+  EXPECT_EQ(json_value(r.out, "width"), 512) << r.out;
+  EXPECT_EQ(json_value(r.out, "height"), 512) << r.out;
+  EXPECT_NE(r.out.find("\"encoding\": \"bayer_rggb8\""), std::string::npos) << r.out;  // aravis_camera's default
+  EXPECT_GT(json_value(r.out, "rate_hz"), 1.0) << r.out;
+  // A device id that no interface knows (GigE discovery is not reached: Fake ids only here).
+  const CliRun n = probe("aravis://Fake_1?pixel_format=bgr8 --count 1 --timeout 3");
+  EXPECT_EQ(n.code, cli::kExitDevice) << n.out;  // the fake offers no BGR8: refused with its list
+  EXPECT_NE(n.out.find("offers"), std::string::npos) << n.out;
+  EXPECT_EQ(probe("aravis://Fake_1?shutter=3").code, cli::kExitUsage);
+}
+
 TEST(ProbeCli, PermissionDeniedExits5) {
   // Root opens any file: then the probe runs as nobody (setpriv, util-linux).
   std::string as_user;

@@ -83,7 +83,6 @@ class MotorLineSource final : public gpio::LineSource {
   std::uint64_t stall_ns_ = 0;  // absolute; 0 = never
   std::array<Next, kGens> next_{};
   std::uint64_t quad_k_ = 0, index_n_ = 0, laser_n_ = 0, camera_n_ = 0;
-  bool index_high_ = false, laser_high_ = false, camera_high_ = false;
   std::array<int, gpio::LineSource::kMaxLines> req_{};
   std::size_t req_count_ = 0;
   std::array<int, 5> levels_{};  // a, b, index, laser, camera

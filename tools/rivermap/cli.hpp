@@ -33,6 +33,7 @@ int cmd_import(const std::vector<std::string>& args);
 int cmd_calibrate_laser(const std::vector<std::string>& args);
 int cmd_probe(const std::vector<std::string>& args);
 int cmd_fly(const std::vector<std::string>& args);
+int cmd_posegraph(const std::vector<std::string>& args);
 
 // The bundled default mission (the simulator's smoke mission, fixed seed):
 // generated on first use and cached (RIVERMAP_CACHE_DIR, else

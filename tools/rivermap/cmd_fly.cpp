@@ -18,9 +18,15 @@
 #include <thread>
 #include <vector>
 
+#include "drivers/aravis_camera/aravis_api.hpp"
+#include "drivers/aravis_camera/aravis_camera.hpp"
+#include "drivers/aravis_camera/stereo_pair.hpp"
 #include "drivers/gpio_encoder/gpio_encoder_driver.hpp"
 #include "drivers/gpio_encoder/line_source.hpp"
 #include "drivers/hokuyo/hokuyo_driver.hpp"
+#include "drivers/v4l2_camera/v4l2_camera.hpp"
+#include "drivers/v4l2_camera/v4l2_device.hpp"
+#include "image.h"
 #include "encoder.h"
 #include "idl/topics.hpp"
 #include "laser_scan.h"
@@ -44,6 +50,8 @@ fed by the drivers the config names (section `fly`):
   laser:          scip+serial:///dev/ttyACM0 | scip+tcp://HOST:PORT   (Hokuyo)
   encoder:        gpiod://CHIP?a=N&b=N&index=N[&laser_sync=N&camera_strobe=N&cpr=N]
                   | gpiod+sim://?...  (the motor emulator, for machines without a gpiochip)
+  stereo_left, stereo_right:  aravis://IP | aravis://DEVICE-ID   the stereo pair on one trigger
+  camera:         aravis://... | v4l2:///dev/video0   a single camera (rt/sensors/camera/image)
   replay:         FILE.mcap   topics no driver provides, at their log times
   replay_topics:  [rt/sensors/imu, ...]   which of its topics (default: none)
   duration_s:     how long to fly (0 = until SIGINT/SIGTERM)
@@ -55,6 +63,8 @@ options:
   --config FILE    the YAML config (required)
   --duration S     overrides fly.duration_s
   --out DIR        output directory (default ./rivermap-fly)
+Cameras take the `aravis_camera` / `v4l2_camera` sections as defaults and
+their URI's query keys on top (aravis://Fake_1 opens Aravis' in-process fake).
 Exit 0 after a clean flight, 4 on a bad config, 5 when a device cannot be
 started (the message names it), 1 when a driver or module failed in flight.
 )";
@@ -64,11 +74,17 @@ constexpr int kDriverPollMs = 50;
 constexpr TimeNs kFlyEpochNs = kNsPerSecond;  // the mission clock's reading at start without a replay
 constexpr std::size_t kMaxReplayTopics = 32;
 
-inline constexpr std::array<config::ParamSpec, 5> kFlyParams{{
+inline constexpr std::array<config::ParamSpec, 8> kFlyParams{{
     {.key = "laser", .type = config::ParamType::kString, .unit = "", .default_value = "",
      .description = "Hokuyo URI: scip+serial:///dev/ttyACM0 or scip+tcp://HOST:PORT (empty = no laser)"},
     {.key = "encoder", .type = config::ParamType::kString, .unit = "", .default_value = "",
      .description = "Sweep encoder URI: gpiod://CHIP?a=..&b=..&index=.. or gpiod+sim://?... (empty = none)"},
+    {.key = "stereo_left", .type = config::ParamType::kString, .unit = "", .default_value = "",
+     .description = "Left camera of the stereo pair: aravis://IP or aravis://DEVICE-ID (empty = no pair)"},
+    {.key = "stereo_right", .type = config::ParamType::kString, .unit = "", .default_value = "",
+     .description = "Right camera of the stereo pair (with stereo_left)"},
+    {.key = "camera", .type = config::ParamType::kString, .unit = "", .default_value = "",
+     .description = "A single camera: aravis://... or v4l2:///dev/videoN (empty = none)"},
     {.key = "replay", .type = config::ParamType::kString, .unit = "", .default_value = "",
      .description = "A recording whose replay_topics are played in step with the drivers (empty = none)"},
     {.key = "replay_topics", .type = config::ParamType::kStringList, .unit = "", .default_value = "[]",
@@ -81,7 +97,7 @@ volatile std::sig_atomic_t g_stop_signal = 0;
 void on_stop_signal(int) { g_stop_signal = 1; }
 
 struct FlyConfig {
-  std::string laser, encoder, replay;
+  std::string laser, encoder, stereo_left, stereo_right, camera, replay;
   std::vector<msgs::TopicId> replay_topics;
   double duration_s = 0;
 };
@@ -93,6 +109,12 @@ Result<FlyConfig> fly_config_from(const config::Config& cfg) {
   f.laser = s->get_string("laser");
   f.encoder = s->get_string("encoder");
   f.replay = s->get_string("replay");
+  f.stereo_left = s->get_string("stereo_left");
+  f.stereo_right = s->get_string("stereo_right");
+  f.camera = s->get_string("camera");
+  if (f.stereo_left.empty() != f.stereo_right.empty()) {
+    return Status(ErrorCode::kConfig, cfg.origin() + ": fly.stereo_left and fly.stereo_right go together");
+  }
   f.duration_s = s->get_double("duration_s");
   for (const std::string& name : s->get_strings("replay_topics")) {
     const msgs::TopicInfo* t = msgs::find_topic(name);
@@ -102,8 +124,9 @@ Result<FlyConfig> fly_config_from(const config::Config& cfg) {
   if (!f.replay_topics.empty() && f.replay.empty()) {
     return Status(ErrorCode::kConfig, cfg.origin() + ": fly.replay_topics needs fly.replay (a recording)");
   }
-  if (f.laser.empty() && f.encoder.empty() && f.replay.empty()) {
-    return Status(ErrorCode::kConfig, cfg.origin() + ": fly: no device (laser, encoder) and no replay: nothing to fly with");
+  if (f.laser.empty() && f.encoder.empty() && f.stereo_left.empty() && f.camera.empty() && f.replay.empty()) {
+    return Status(ErrorCode::kConfig,
+                  cfg.origin() + ": fly: no device (laser, encoder, stereo_*, camera) and no replay: nothing to fly with");
   }
   return f;
 }
@@ -141,11 +164,54 @@ class DriverFeed final : public FlightFeed {
         line_source_ = std::make_unique<drivers::gpio_encoder::GpiodLineSource>(encoder_cfg_.chip);
       }
     }
+    if (!fly_.stereo_left.empty() || (!fly_.camera.empty() && fly_.camera.rfind("aravis://", 0) == 0)) {
+      namespace arv = drivers::aravis_camera;
+      Result<arv::CameraConfig> base = arv::AravisCameraDriver::config_from(cfg_);
+      if (!base) return base.status();
+      bool fake = false;
+      auto parse = [&](const char* key, const std::string& uri) -> Result<arv::CameraConfig> {
+        Result<arv::CameraConfig> c = arv::parse_uri(uri, *base);
+        if (!c) return Status(ErrorCode::kConfig, std::string("fly.") + key + ": " + c.status().message());
+        fake = fake || c->device.rfind("Fake", 0) == 0;
+        return c;
+      };
+      if (!fly_.stereo_left.empty()) {
+        Result<arv::CameraConfig> l = parse("stereo_left", fly_.stereo_left);
+        if (!l) return l.status();
+        Result<arv::CameraConfig> r = parse("stereo_right", fly_.stereo_right);
+        if (!r) return r.status();
+        stereo_cfg_ = arv::StereoConfig{*l, *r, 0};
+        stereo_cfg_->left.camera_frame = msg::FRAME_CAMERA_LEFT;
+        stereo_cfg_->right.camera_frame = msg::FRAME_CAMERA_RIGHT;
+        stereo_api_left_ = std::make_unique<arv::AravisCameraApi>();
+        stereo_api_right_ = std::make_unique<arv::AravisCameraApi>();
+      }
+      if (!fly_.camera.empty()) {
+        Result<arv::CameraConfig> c = parse("camera", fly_.camera);
+        if (!c) return c.status();
+        aravis_cfg_ = *c;
+        aravis_api_ = std::make_unique<arv::AravisCameraApi>();
+      }
+      // Aravis' in-process fake cameras (device ids Fake_*) need its Fake interface.
+      if (fake) arv::set_aravis_interfaces({.gige = true, .usb3 = true, .fake = true});
+    } else if (!fly_.camera.empty()) {
+      namespace v4l = drivers::v4l2_camera;
+      if (fly_.camera.rfind("v4l2://", 0) != 0) {
+        return Status(ErrorCode::kConfig, "fly.camera: '" + fly_.camera + "' is neither aravis:// nor v4l2://");
+      }
+      Result<v4l::CameraConfig> base = v4l::V4l2Camera::config_from(cfg_);
+      if (!base) return base.status();
+      Result<v4l::CameraConfig> c = v4l::parse_uri(fly_.camera, *base);
+      if (!c) return Status(ErrorCode::kConfig, "fly.camera: " + c.status().message());
+      v4l2_cfg_ = *c;
+      v4l2_device_ = std::make_unique<v4l::LinuxV4l2Device>();
+    }
     return Status::ok();
   }
 
   Status prepare(dds::Participant& participant, const std::vector<msgs::TopicId>& inputs) override {
-    for (msgs::TopicId id : {msgs::TopicId::laser_scan, msgs::TopicId::sweep_encoder, msgs::TopicId::sync_pulse}) {
+    for (msgs::TopicId id : {msgs::TopicId::laser_scan, msgs::TopicId::sweep_encoder, msgs::TopicId::sync_pulse,
+                             msgs::TopicId::stereo_image, msgs::TopicId::camera_image}) {
       if (Status st = participant.ensure_writer(id); !st) return st;
     }
     if (replay_input_ != nullptr) {
@@ -204,9 +270,52 @@ class DriverFeed final : public FlightFeed {
                       "fly.laser: cannot start the Hokuyo at " + laser_dev_.transport->name() + ": " + st.message());
       }
     }
+    namespace arv = drivers::aravis_camera;
+    namespace v4l = drivers::v4l2_camera;
+    auto stop_started = [&] {
+      if (laser_) laser_->stop();
+      if (encoder) encoder->stop();
+    };
+    std::unique_ptr<arv::StereoPair> stereo;
+    if (stereo_cfg_) {
+      stereo = std::make_unique<arv::StereoPair>(*stereo_cfg_, *stereo_api_left_, *stereo_api_right_, clock,
+                                                 [&](const msg::StereoImage& p) { publish(msgs::TopicId::stereo_image, &p); });
+      if (Status st = stereo->connect(); !st) {
+        device_error_ = true;
+        stop_started();
+        return Status(ErrorCode::kUnavailable, "fly.stereo_left/right: " + st.message());
+      }
+    }
+    std::unique_ptr<arv::AravisCameraDriver> aravis_cam;
+    std::unique_ptr<v4l::V4l2Camera> v4l2_cam;
+    if (aravis_cfg_) {
+      aravis_cam = std::make_unique<arv::AravisCameraDriver>(
+          *aravis_cfg_, *aravis_api_, clock,
+          [&](const msg::Image& im, const arv::FrameMeta&) { publish(msgs::TopicId::camera_image, &im); });
+      if (Status st = aravis_cam->connect(); !st) {
+        device_error_ = true;
+        if (stereo) stereo->stop();
+        stop_started();
+        return Status(ErrorCode::kUnavailable, "fly.camera " + fly_.camera + ": " + st.message());
+      }
+    } else if (v4l2_cfg_) {
+      v4l2_cam = std::make_unique<v4l::V4l2Camera>(*v4l2_cfg_, *v4l2_device_, clock,
+                                                   [&](const msg::Image& im) { publish(msgs::TopicId::camera_image, &im); });
+      Status st = v4l2_cam->open();
+      if (st) st = v4l2_cam->start();
+      if (!st) {
+        device_error_ = true;
+        if (stereo) stereo->stop();
+        stop_started();
+        return Status(ErrorCode::kUnavailable, "fly.camera " + fly_.camera + ": " + st.message());
+      }
+    }
     std::vector<std::thread> threads;
     if (encoder) threads.emplace_back([&] { encoder->run(); });
     if (laser_) threads.emplace_back([&] { laser_->run(); });
+    if (stereo) threads.emplace_back([&] { stereo->run(); });
+    if (aravis_cam) threads.emplace_back([&] { aravis_cam->run(); });
+    if (v4l2_cam) threads.emplace_back([&] { v4l2_cam->run(); });
     Status replay_status;
     std::atomic<bool> replay_done{false};
     RunReport replay_report;
@@ -222,7 +331,7 @@ class DriverFeed final : public FlightFeed {
     std::signal(SIGINT, on_stop_signal);
     std::signal(SIGTERM, on_stop_signal);
     const TimeNs end_ns = fly_.duration_s > 0 ? clock.now_ns() + static_cast<TimeNs>(fly_.duration_s * 1e9) : 0;
-    const bool replay_only = !encoder && !laser_;
+    const bool replay_only = !encoder && !laser_ && !stereo && !aravis_cam && !v4l2_cam;
     while (g_stop_signal == 0 && (end_ns == 0 || clock.now_ns() < end_ns) && !(replay_only && replay_done)) {
       clock.sleep_until(clock.now_ns() + static_cast<TimeNs>(kDriverPollMs) * kNsPerMs);
     }
@@ -231,6 +340,9 @@ class DriverFeed final : public FlightFeed {
     if (replay_feed_) replay_feed_->request_stop();
     if (laser_) laser_->request_stop();
     if (encoder) encoder->request_stop();
+    if (stereo) stereo->request_stop();
+    if (aravis_cam) aravis_cam->request_stop();
+    if (v4l2_cam) v4l2_cam->request_stop();
     for (std::thread& t : threads) t.join();
 
     r.inputs_delivered = published.load() + replay_report.inputs_delivered;
@@ -257,6 +369,26 @@ class DriverFeed final : public FlightFeed {
                        " laser sync, " + std::to_string(h.camera_pulses) + " camera strobes" +
                        (h.last_error_text().empty() ? "" : "; last error: " + std::string(h.last_error_text())));
     }
+    auto camera_note = [](const std::string& what, const arv::CameraHealth& h) {
+      return what + ": " + std::to_string(h.frames) + " frames, " + std::to_string(h.incomplete) + " incomplete, " +
+             std::to_string(h.timeouts) + " timeouts, " + std::to_string(h.devices_lost) + " lost" +
+             (h.last_error_text().empty() ? "" : "; last error: " + std::string(h.last_error_text()));
+    };
+    if (stereo) {
+      const arv::StereoHealth h = stereo->health();
+      notes_.push_back("stereo " + fly_.stereo_left + " + " + fly_.stereo_right + ": " + std::to_string(h.pairs) +
+                       " pairs, unmatched " + std::to_string(h.unmatched_left) + " left / " +
+                       std::to_string(h.unmatched_right) + " right");
+      notes_.push_back(camera_note("stereo left", h.left));
+      notes_.push_back(camera_note("stereo right", h.right));
+    }
+    if (aravis_cam) notes_.push_back(camera_note("camera " + fly_.camera, aravis_cam->health()));
+    if (v4l2_cam) {
+      const v4l::CameraHealth h = v4l2_cam->health();
+      notes_.push_back("camera " + fly_.camera + ": " + std::to_string(h.frames) + " frames, " +
+                       std::to_string(h.dropped) + " dropped, " + std::to_string(h.timeouts) + " timeouts" +
+                       (h.last_error_text().empty() ? "" : "; last error: " + std::string(h.last_error_text())));
+    }
     if (publish_failures.load() > 0) notes_.push_back(std::to_string(publish_failures.load()) + " DDS publish failures");
     return replay_status;
   }
@@ -274,6 +406,12 @@ class DriverFeed final : public FlightFeed {
   std::unique_ptr<drivers::hokuyo::HokuyoDriver> laser_;
   msg::LaserScan laser_scratch_;
   std::unique_ptr<RecordingFeed> replay_feed_;
+  std::optional<drivers::aravis_camera::StereoConfig> stereo_cfg_;
+  std::unique_ptr<drivers::aravis_camera::CameraApi> stereo_api_left_, stereo_api_right_;
+  std::optional<drivers::aravis_camera::CameraConfig> aravis_cfg_;
+  std::unique_ptr<drivers::aravis_camera::CameraApi> aravis_api_;
+  std::optional<drivers::v4l2_camera::CameraConfig> v4l2_cfg_;
+  std::unique_ptr<drivers::v4l2_camera::V4l2Device> v4l2_device_;
   bool device_error_ = false;
   std::vector<std::string> notes_;
 };

@@ -31,6 +31,8 @@ commands:
         open one device (scip+serial, scip+tcp, aravis, v4l2, gpiod) and print what arrives
   fly --config FILE [--duration S] [--out DIR]
         drivers -> modules -> DDS at real time, devices from the config
+  posegraph IN.g2o [--out OUT.g2o] [--json]
+        optimize an SE3 pose graph with the estimator's LM / CHOLMOD core
 
 `rivermap <command> --help` describes each command.
 exit codes: 0 ok, 1 job failed, 2 usage, 3 bad input file, 4 bad config, 5 device unavailable
@@ -56,6 +58,7 @@ int main(int argc, char** argv) {
   if (command == "calibrate-laser") return rivermap::cli::cmd_calibrate_laser(args);
   if (command == "probe") return rivermap::cli::cmd_probe(args);
   if (command == "fly") return rivermap::cli::cmd_fly(args);
+  if (command == "posegraph") return rivermap::cli::cmd_posegraph(args);
   std::fprintf(stderr, "rivermap: unknown command '%s'\n%s", command.c_str(), kUsage);
   return rivermap::cli::kExitUsage;
 }

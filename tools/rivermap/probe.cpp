@@ -11,6 +11,8 @@
 #include <memory>
 #include <optional>
 
+#include "drivers/aravis_camera/aravis_api.hpp"
+#include "drivers/aravis_camera/aravis_camera.hpp"
 #include "drivers/gpio_encoder/gpio_encoder_driver.hpp"
 #include "drivers/gpio_encoder/line_source.hpp"
 #include "drivers/hokuyo/hokuyo_driver.hpp"
@@ -112,18 +114,6 @@ Result<ProbeReport> probe_scip(const std::string& uri, const UriParts& parts, co
 
 // ---- cameras ----------------------------------------------------------------------
 
-const char* encoding_name(msg::PixelEncoding e) {
-  switch (e) {
-    case msg::PIXEL_ENCODING_MONO8: return "mono8";
-    case msg::PIXEL_ENCODING_MONO16: return "mono16";
-    case msg::PIXEL_ENCODING_RGB8: return "rgb8";
-    case msg::PIXEL_ENCODING_BGR8: return "bgr8";
-    case msg::PIXEL_ENCODING_BAYER_RGGB8: return "bayer_rggb8";
-    case msg::PIXEL_ENCODING_UNKNOWN: break;
-  }
-  return "unknown";
-}
-
 // Counts an image into the report (and prints and records it).
 void take_image(const msg::Image& im, const ProbeOptions& opt, ProbeReport& rep, record::TopicWriter* writer,
                 Status& write_error) {
@@ -134,7 +124,7 @@ void take_image(const msg::Image& im, const ProbeOptions& opt, ProbeReport& rep,
     rep.first_t_ns = t;
     rep.first = {{"width", std::to_string(p.width_px())},
                  {"height", std::to_string(p.height_px())},
-                 {"encoding", std::string("\"") + encoding_name(p.encoding()) + "\""},
+                 {"encoding", "\"" + std::string(drivers::v4l2_camera::encoding_name(p.encoding())) + "\""},
                  {"stride_bytes", std::to_string(p.stride_bytes())},
                  {"frame_seq", std::to_string(im.frame_seq())}};
   }
@@ -143,7 +133,7 @@ void take_image(const msg::Image& im, const ProbeOptions& opt, ProbeReport& rep,
   if (opt.print_messages) {
     std::printf("image %4llu  t %9.4f s  seq %u  %ux%u %s  %zu bytes\n", static_cast<unsigned long long>(rep.messages),
                 static_cast<double>(t) * kNsToS, im.frame_seq(), p.width_px(), p.height_px(),
-                encoding_name(p.encoding()), p.data().size());
+                std::string(drivers::v4l2_camera::encoding_name(p.encoding())).c_str(), p.data().size());
   }
   if (writer != nullptr && write_error) write_error = writer->write(msgs::topic_info(msgs::TopicId::camera_image), &im);
 }
@@ -172,6 +162,45 @@ Result<ProbeReport> probe_v4l2(const std::string& uri, const ProbeOptions& opt, 
       {"dropped", h.dropped},     {"error_frames", h.error_frames}, {"short_frames", h.short_frames},
       {"timeouts", h.timeouts},   {"restarts", h.restarts},         {"reconnects", h.reconnects},
       {"io_errors", h.io_errors}, {"non_monotonic_stamps", h.non_monotonic_stamps}};
+  for (const auto& [k, n] : counts) {
+    if (n > 0) rep.errors[k] = n;
+  }
+  if (!write_error) return write_error;
+  return rep;
+}
+
+// aravis://127.0.0.1 or aravis://DEVICE-ID: a GigE / USB3 Vision camera.
+Result<ProbeReport> probe_aravis(const std::string& uri, const ProbeOptions& opt, record::TopicWriter* writer) {
+  using namespace drivers::aravis_camera;
+  Result<CameraConfig> cfg = parse_uri(uri);
+  if (!cfg) return Status(ErrorCode::kInvalidArgument, cfg.status().message());
+  ProbeReport rep;
+  rep.uri = uri;
+  rep.kind = "image";
+  const SteadyClock clock(0);
+  Status write_error = Status::ok();
+  // Aravis' in-process fake cameras (device ids Fake_*) need its Fake interface.
+  if (cfg->device.rfind("Fake", 0) == 0) set_aravis_interfaces({.gige = true, .usb3 = true, .fake = true});
+  AravisCameraApi api;
+  AravisCameraDriver camera(*cfg, api, clock,
+                            [&](const msg::Image& im, const FrameMeta&) { take_image(im, opt, rep, writer, write_error); });
+  if (Status st = camera.connect(); !st) return Status(ErrorCode::kUnavailable, st.message());
+  const CameraSettings cs = camera.settings();
+  rep.device = std::string(cs.vendor.data()) + " " + cs.model.data() + ", serial " + cs.serial.data() + ", " +
+               cs.pixel_format.data() + " " + std::to_string(cs.width) + "x" + std::to_string(cs.height);
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(opt.timeout_s);
+  while (rep.messages < static_cast<std::uint64_t>(opt.count) && std::chrono::steady_clock::now() < deadline) {
+    if (!camera.poll_once(kPollSliceMs)) break;
+  }
+  camera.stop();
+  const CameraHealth h = camera.health();
+  const std::pair<const char*, std::uint64_t> counts[] = {{"incomplete", h.incomplete},
+                                                          {"format_mismatches", h.format_mismatches},
+                                                          {"stream_failed", h.stream_failed},
+                                                          {"stream_underruns", h.stream_underruns},
+                                                          {"timeouts", h.timeouts},
+                                                          {"devices_lost", h.devices_lost},
+                                                          {"reconnects", h.connects > 1 ? h.connects - 1 : 0}};
   for (const auto& [k, n] : counts) {
     if (n > 0) rep.errors[k] = n;
   }
@@ -273,6 +302,7 @@ Result<ProbeReport> run_probe(const std::string& uri, const ProbeOptions& opt) {
                                                                     "' (scip+serial, scip+tcp, aravis, v4l2, gpiod)");
   if (parts->scheme == "scip+serial" || parts->scheme == "scip+tcp") rep = probe_scip(uri, *parts, opt, writer.get());
   if (parts->scheme == "v4l2") rep = probe_v4l2(uri, opt, writer.get());
+  if (parts->scheme == "aravis") rep = probe_aravis(uri, opt, writer.get());
   if (parts->scheme == "gpiod" || parts->scheme == "gpiod+sim") rep = probe_gpiod(uri, opt, writer.get());
   if (writer) {
     if (Status st = writer->close(); !st && rep) return Status(ErrorCode::kIo, "cannot write " + opt.out_path + ": " + st.message());
