@@ -65,4 +65,42 @@ const SyncCounters& SyncStamper::counters(msg::SyncSource source) const {
   return s < 0 ? none_ : lines_[static_cast<std::size_t>(s)].counters;
 }
 
+void PulseMatcher::on_pulse(TimeNs t_ns) {
+  std::lock_guard lock(mu_);
+  ring_[next_] = t_ns;
+  next_ = (next_ + 1) % kRing;
+  count_ = count_ < kRing ? count_ + 1 : kRing;
+}
+
+TimeNs PulseMatcher::correct(TimeNs t_ns) {
+  std::lock_guard lock(mu_);
+  std::int64_t best = tolerance_ns_ + 1;
+  TimeNs best_t = t_ns;
+  for (std::size_t k = 0; k < count_; ++k) {
+    const TimeNs cand = ring_[k] + static_cast<TimeNs>(offset_ns_);  // wrap-around add, as the clock's
+    const auto d = static_cast<std::int64_t>(t_ns - cand);
+    const std::int64_t ad = d < 0 ? -d : d;
+    if (ad < best) {
+      best = ad;
+      best_t = cand;
+    }
+  }
+  if (best <= tolerance_ns_) {
+    ++matched_;
+    return best_t;
+  }
+  ++missed_;
+  return t_ns;
+}
+
+std::uint64_t PulseMatcher::matched() const {
+  std::lock_guard lock(mu_);
+  return matched_;
+}
+
+std::uint64_t PulseMatcher::missed() const {
+  std::lock_guard lock(mu_);
+  return missed_;
+}
+
 }  // namespace rivermap::drivers::gpio_encoder

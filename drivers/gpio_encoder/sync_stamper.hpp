@@ -12,6 +12,7 @@
 
 #include <array>
 #include <cstdint>
+#include <mutex>
 
 #include "encoder.h"
 #include "platform/clock/clock.hpp"
@@ -57,6 +58,30 @@ class SyncStamper {
 
   std::array<Line, 2> lines_{};
   SyncCounters none_{};
+};
+
+// Re-stamps a capture from the sync line of its sensor: the camera's strobe
+// marks the exposure (the paper's microcontroller did this), so a frame
+// whose driver stamp lies within `tolerance_ns` of a strobe (+ the fixed
+// offset strobe -> mid-exposure) takes the strobe's time; otherwise it keeps
+// its stamp and the miss is counted. Pulses arrive on the GPIO thread and
+// frames on the camera's: the ring is guarded. Fixed memory (kRing pulses).
+class PulseMatcher {
+ public:
+  static constexpr std::size_t kRing = 16;
+  PulseMatcher(std::int64_t offset_ns, std::int64_t tolerance_ns) : offset_ns_(offset_ns), tolerance_ns_(tolerance_ns) {}
+  void on_pulse(TimeNs t_ns);
+  // The corrected stamp of a capture stamped `t_ns` by its driver.
+  TimeNs correct(TimeNs t_ns);
+  std::uint64_t matched() const;
+  std::uint64_t missed() const;
+
+ private:
+  mutable std::mutex mu_;
+  std::array<TimeNs, kRing> ring_{};
+  std::size_t count_ = 0, next_ = 0;
+  std::int64_t offset_ns_, tolerance_ns_;
+  std::uint64_t matched_ = 0, missed_ = 0;
 };
 
 }  // namespace rivermap::drivers::gpio_encoder

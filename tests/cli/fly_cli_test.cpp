@@ -104,6 +104,7 @@ TEST(FlyCli, AStereoPairOfFakeCamerasFeedsTheCameraModules) {
   std::ofstream(path) << "fly:\n"
                       << "  stereo_left: aravis://Fake_1\n"
                       << "  stereo_right: aravis://Fake_1\n"
+                      << "  encoder: \"gpiod+sim://?a=0&b=1&index=2&camera_strobe=4&cpr=1024\"\n"
                       << "  replay: '" << kMission << "'\n"
                       << "  replay_topics: [rt/gt/pose]\n"
                       << "  duration_s: 3\n";
@@ -115,6 +116,15 @@ TEST(FlyCli, AStereoPairOfFakeCamerasFeedsTheCameraModules) {
   ASSERT_NE(at, std::string::npos) << json;
   const long pairs = std::stol(json.substr(at + std::string("stereo aravis://Fake_1 + aravis://Fake_1: ").size()));
   EXPECT_GE(pairs, 10) << json;  // the driver's default 5 Hz for 3 s
+  // The strobe line (15 Hz, not locked to the fake cameras' clock) re-stamps
+  // the pairs it lies near; every pair is counted one way or the other.
+  const std::size_t st = json.find("camera strobe: ");
+  ASSERT_NE(st, std::string::npos) << json;
+  const long restamped = std::stol(json.substr(st + 15));
+  const std::size_t w = json.find(" frames re-stamped, ", st);
+  ASSERT_NE(w, std::string::npos) << json;
+  const long without = std::stol(json.substr(w + 20));
+  EXPECT_EQ(restamped + without, pairs) << json;
   // The camera modules stepped on the pairs.
   EXPECT_GE(json_number(module_entry(json, "stereo_vo"), "\"steps\": "), 10) << json;
   EXPECT_GE(json_number(module_entry(json, "river_segmentation"), "\"steps\": "), 5) << json;

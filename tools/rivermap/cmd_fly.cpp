@@ -57,7 +57,9 @@ fed by the drivers the config names (section `fly`):
   duration_s:     how long to fly (0 = until SIGINT/SIGTERM)
 The laser scans' sweep angles come from the encoder (interpolated at the
 scan's first and last step); its sync pulses stamp the scans when the
-`hokuyo.use_sync_pulse` key says so. Module, `hokuyo`, `gpio_encoder` and
+`hokuyo.use_sync_pulse` key says so, and camera frames take the time of the
+camera strobe nearest their stamp (fly.camera_strobe_offset_ns,
+fly.camera_strobe_tolerance_ms) when the encoder URI wires camera_strobe. Module, `hokuyo`, `gpio_encoder` and
 `dds` sections configure the rest. Example: tools/rivermap/fly_example.yaml.
 options:
   --config FILE    the YAML config (required)
@@ -74,7 +76,7 @@ constexpr int kDriverPollMs = 50;
 constexpr TimeNs kFlyEpochNs = kNsPerSecond;  // the mission clock's reading at start without a replay
 constexpr std::size_t kMaxReplayTopics = 32;
 
-inline constexpr std::array<config::ParamSpec, 8> kFlyParams{{
+inline constexpr std::array<config::ParamSpec, 10> kFlyParams{{
     {.key = "laser", .type = config::ParamType::kString, .unit = "", .default_value = "",
      .description = "Hokuyo URI: scip+serial:///dev/ttyACM0 or scip+tcp://HOST:PORT (empty = no laser)"},
     {.key = "encoder", .type = config::ParamType::kString, .unit = "", .default_value = "",
@@ -89,6 +91,10 @@ inline constexpr std::array<config::ParamSpec, 8> kFlyParams{{
      .description = "A recording whose replay_topics are played in step with the drivers (empty = none)"},
     {.key = "replay_topics", .type = config::ParamType::kStringList, .unit = "", .default_value = "[]",
      .max_len = kMaxReplayTopics, .description = "Topics of the replay to publish (e.g. rt/sensors/imu, rt/gt/pose)"},
+    {.key = "camera_strobe_offset_ns", .type = config::ParamType::kInt, .unit = "ns", .default_value = "0",
+     .min = -100e6, .max = 100e6, .description = "Mid-exposure minus the camera strobe's rising edge"},
+    {.key = "camera_strobe_tolerance_ms", .type = config::ParamType::kDouble, .unit = "ms", .default_value = "20",
+     .min = 0.1, .max = 1000, .description = "A frame within this of a strobe takes the strobe's time"},
     {.key = "duration_s", .type = config::ParamType::kDouble, .unit = "s", .default_value = "0", .min = 0,
      .max = kMaxDuration_s, .description = "Flight length; 0 = until SIGINT or SIGTERM"},
 }};
@@ -100,6 +106,8 @@ struct FlyConfig {
   std::string laser, encoder, stereo_left, stereo_right, camera, replay;
   std::vector<msgs::TopicId> replay_topics;
   double duration_s = 0;
+  std::int64_t strobe_offset_ns = 0;
+  std::int64_t strobe_tolerance_ns = 0;
 };
 
 Result<FlyConfig> fly_config_from(const config::Config& cfg) {
@@ -116,6 +124,8 @@ Result<FlyConfig> fly_config_from(const config::Config& cfg) {
     return Status(ErrorCode::kConfig, cfg.origin() + ": fly.stereo_left and fly.stereo_right go together");
   }
   f.duration_s = s->get_double("duration_s");
+  f.strobe_offset_ns = s->get_int("camera_strobe_offset_ns");
+  f.strobe_tolerance_ns = static_cast<std::int64_t>(s->get_double("camera_strobe_tolerance_ms") * 1e6);
   for (const std::string& name : s->get_strings("replay_topics")) {
     const msgs::TopicInfo* t = msgs::find_topic(name);
     if (t == nullptr) return Status(ErrorCode::kConfig, cfg.origin() + ": fly.replay_topics: unknown topic '" + name + "'");
@@ -135,7 +145,7 @@ Result<FlyConfig> fly_config_from(const config::Config& cfg) {
 class DriverFeed final : public FlightFeed {
  public:
   DriverFeed(const config::Config& cfg, const FlyConfig& fly, record::McapInput* replay)
-      : cfg_(cfg), fly_(fly), replay_input_(replay) {}
+      : cfg_(cfg), fly_(fly), replay_input_(replay), strobe_(fly.strobe_offset_ns, fly.strobe_tolerance_ns) {}
 
   // Everything that can be refused is checked here, before any thread runs.
   Status open_devices() {
@@ -240,6 +250,7 @@ class DriverFeed final : public FlightFeed {
           [&](const msg::SyncPulse& p) {
             publish(msgs::TopicId::sync_pulse, &p);
             if (laser_ && p.source() == msg::SYNC_SOURCE_LASER) laser_->set_sync_pulse(p.timestamp_sample());
+            if (p.source() == msg::SYNC_SOURCE_CAMERA) strobe_.on_pulse(p.timestamp_sample());
           });
       if (Status st = encoder->start(); !st) {
         device_error_ = true;
@@ -272,6 +283,17 @@ class DriverFeed final : public FlightFeed {
     }
     namespace arv = drivers::aravis_camera;
     namespace v4l = drivers::v4l2_camera;
+    // Camera frames take the strobe's time when the encoder wires the strobe line.
+    const bool strobe_line = encoder && encoder_cfg_.line_camera_strobe >= 0;
+    auto publish_image = [&](const msg::Image& im) {
+      if (!strobe_line) {
+        publish(msgs::TopicId::camera_image, &im);
+        return;
+      }
+      image_scratch_ = im;
+      image_scratch_.timestamp_sample(strobe_.correct(im.timestamp_sample()));
+      publish(msgs::TopicId::camera_image, &image_scratch_);
+    };
     auto stop_started = [&] {
       if (laser_) laser_->stop();
       if (encoder) encoder->stop();
@@ -279,7 +301,15 @@ class DriverFeed final : public FlightFeed {
     std::unique_ptr<arv::StereoPair> stereo;
     if (stereo_cfg_) {
       stereo = std::make_unique<arv::StereoPair>(*stereo_cfg_, *stereo_api_left_, *stereo_api_right_, clock,
-                                                 [&](const msg::StereoImage& p) { publish(msgs::TopicId::stereo_image, &p); });
+                                                 [&](const msg::StereoImage& p) {
+                                                   if (!strobe_line) {
+                                                     publish(msgs::TopicId::stereo_image, &p);
+                                                     return;
+                                                   }
+                                                   stereo_scratch_ = p;  // capacity kept: no allocation after the first
+                                                   stereo_scratch_.timestamp_sample(strobe_.correct(p.timestamp_sample()));
+                                                   publish(msgs::TopicId::stereo_image, &stereo_scratch_);
+                                                 });
       if (Status st = stereo->connect(); !st) {
         device_error_ = true;
         stop_started();
@@ -291,7 +321,7 @@ class DriverFeed final : public FlightFeed {
     if (aravis_cfg_) {
       aravis_cam = std::make_unique<arv::AravisCameraDriver>(
           *aravis_cfg_, *aravis_api_, clock,
-          [&](const msg::Image& im, const arv::FrameMeta&) { publish(msgs::TopicId::camera_image, &im); });
+          [&](const msg::Image& im, const arv::FrameMeta&) { publish_image(im); });
       if (Status st = aravis_cam->connect(); !st) {
         device_error_ = true;
         if (stereo) stereo->stop();
@@ -300,7 +330,7 @@ class DriverFeed final : public FlightFeed {
       }
     } else if (v4l2_cfg_) {
       v4l2_cam = std::make_unique<v4l::V4l2Camera>(*v4l2_cfg_, *v4l2_device_, clock,
-                                                   [&](const msg::Image& im) { publish(msgs::TopicId::camera_image, &im); });
+                                                   [&](const msg::Image& im) { publish_image(im); });
       Status st = v4l2_cam->open();
       if (st) st = v4l2_cam->start();
       if (!st) {
@@ -389,6 +419,10 @@ class DriverFeed final : public FlightFeed {
                        std::to_string(h.dropped) + " dropped, " + std::to_string(h.timeouts) + " timeouts" +
                        (h.last_error_text().empty() ? "" : "; last error: " + std::string(h.last_error_text())));
     }
+    if (strobe_line && (stereo || aravis_cam || v4l2_cam)) {
+      notes_.push_back("camera strobe: " + std::to_string(strobe_.matched()) + " frames re-stamped, " +
+                       std::to_string(strobe_.missed()) + " without a strobe within tolerance");
+    }
     if (publish_failures.load() > 0) notes_.push_back(std::to_string(publish_failures.load()) + " DDS publish failures");
     return replay_status;
   }
@@ -406,6 +440,9 @@ class DriverFeed final : public FlightFeed {
   std::unique_ptr<drivers::hokuyo::HokuyoDriver> laser_;
   msg::LaserScan laser_scratch_;
   std::unique_ptr<RecordingFeed> replay_feed_;
+  drivers::gpio_encoder::PulseMatcher strobe_;
+  msg::StereoImage stereo_scratch_;
+  msg::Image image_scratch_;
   std::optional<drivers::aravis_camera::StereoConfig> stereo_cfg_;
   std::unique_ptr<drivers::aravis_camera::CameraApi> stereo_api_left_, stereo_api_right_;
   std::optional<drivers::aravis_camera::CameraConfig> aravis_cfg_;

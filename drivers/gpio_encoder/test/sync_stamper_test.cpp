@@ -86,5 +86,27 @@ TEST(SyncStamper, RateZeroIsUnchecked) {
   EXPECT_EQ(p.pulse_seq(), 3u);
 }
 
+TEST(PulseMatcher, AFrameTakesTheStrobeNearestItsStampWithinTheTolerance) {
+  constexpr std::int64_t kOffset = 2'000'000;      // strobe -> mid-exposure: 2 ms
+  constexpr std::int64_t kTolerance = 10'000'000;  // 10 ms
+  PulseMatcher m(kOffset, kTolerance);
+  // No pulse yet: the stamp stays, a miss.
+  EXPECT_EQ(m.correct(5'000'000'000ULL), 5'000'000'000ULL);
+  // Strobes at 15 Hz from 1 s.
+  for (int k = 0; k < 30; ++k) m.on_pulse(1'000'000'000ULL + static_cast<TimeNs>(k) * 66'666'667ULL);
+  // A frame stamped 7 ms after strobe 20's mid-exposure takes it exactly.
+  const TimeNs strobe20 = 1'000'000'000ULL + 20ULL * 66'666'667ULL + kOffset;
+  EXPECT_EQ(m.correct(strobe20 + 7'000'000), strobe20);
+  EXPECT_EQ(m.correct(strobe20 - 9'000'000), strobe20);
+  // 30 ms from every strobe (half-way between two): no match, the stamp stays.
+  const TimeNs between = strobe20 + 33'000'000;
+  EXPECT_EQ(m.correct(between), between);
+  // Only the last kRing pulses are kept: strobe 0 is gone.
+  const TimeNs strobe0 = 1'000'000'000ULL + kOffset;
+  EXPECT_EQ(m.correct(strobe0), strobe0);  // kept its own stamp: counted as a miss
+  EXPECT_EQ(m.matched(), 2u);
+  EXPECT_EQ(m.missed(), 3u);
+}
+
 }  // namespace
 }  // namespace rivermap::drivers::gpio_encoder
