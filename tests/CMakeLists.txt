@@ -43,7 +43,8 @@ add_dependencies(probe_cli_test rivermap)
 rivermap_test(fly_cli_test SOURCES cli/fly_cli_test.cpp DEPS rivermap_scip_emulator rivermap_record
               PROPERTIES TIMEOUT 180 FIXTURES_REQUIRED cli_mission)
 target_compile_definitions(fly_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
-                                                RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}")
+                                                RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}"
+                                                RIVERMAP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 add_dependencies(fly_cli_test rivermap)
 
 # `rivermap posegraph` on g2o graphs the test writes (no fixture).

@@ -130,6 +130,19 @@ TEST(FlyCli, AStereoPairOfFakeCamerasFeedsTheCameraModules) {
   EXPECT_GE(json_number(module_entry(json, "river_segmentation"), "\"steps\": "), 5) << json;
 }
 
+TEST(FlyCli, TheExampleConfigForThePapersPayloadIsValid) {
+  const CliRun r = test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly --check --config '" RIVERMAP_SOURCE_DIR
+                                     "/tools/rivermap/fly_example.yaml'");
+  EXPECT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("config ok"), std::string::npos) << r.out;
+  // A key no section claims is refused by --check too, naming it.
+  const std::string typo = tmpdir() + "/typo.yaml";
+  std::ofstream(typo) << "fly:\n  laser: scip+tcp://127.0.0.1:10940\nhokuyo:\n  intensty: true\n";
+  const CliRun t = test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly --check --config '" + typo + "'");
+  EXPECT_EQ(t.code, cli::kExitConfig) << t.out;
+  EXPECT_NE(t.out.find("intensty"), std::string::npos) << t.out;
+}
+
 TEST(FlyCli, AStalledSweepMotorZeroesTheLimits) {
   auto e = laser_emulator();
   ASSERT_NE(e, nullptr);

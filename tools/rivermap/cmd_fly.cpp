@@ -34,6 +34,7 @@
 #include "platform/config/config.hpp"
 #include "platform/dds/dds.hpp"
 #include "platform/record/recording.hpp"
+#include "platform/runtime/replay_scheduler.hpp"
 #include "tools/motor_emulator/motor_line_source.hpp"
 #include "tools/rivermap/cli.hpp"
 #include "tools/rivermap/device_uri.hpp"
@@ -43,7 +44,7 @@ namespace rivermap::cli {
 
 namespace {
 
-constexpr const char* kFlyHelp = R"(usage: rivermap fly --config FILE [--duration S] [--out DIR]
+constexpr const char* kFlyHelp = R"(usage: rivermap fly --config FILE [--duration S] [--out DIR] [--check]
 
 Runs the module graph at real time on the flight runtime's threads over DDS,
 fed by the drivers the config names (section `fly`):
@@ -65,6 +66,8 @@ options:
   --config FILE    the YAML config (required)
   --duration S     overrides fly.duration_s
   --out DIR        output directory (default ./rivermap-fly)
+  --check          validate the config (every section and key, the device
+                   URIs, the modules' configure) without opening a device
 Cameras take the `aravis_camera` / `v4l2_camera` sections as defaults and
 their URI's query keys on top (aravis://Fake_1 opens Aravis' in-process fake).
 Exit 0 after a clean flight, 4 on a bad config, 5 when a device cannot be
@@ -458,6 +461,7 @@ class DriverFeed final : public FlightFeed {
 int cmd_fly(const std::vector<std::string>& args) {
   std::string config_path, out_dir = "./rivermap-fly";
   std::optional<double> duration;
+  bool check_only = false;
   for (std::size_t i = 0; i < args.size(); ++i) {
     const std::string& a = args[i];
     auto value = [&](const char* name) -> const std::string* {
@@ -478,6 +482,8 @@ int cmd_fly(const std::vector<std::string>& args) {
       const std::string* v = value("--out");
       if (v == nullptr) return kExitUsage;
       out_dir = *v;
+    } else if (a == "--check") {
+      check_only = true;
     } else if (a == "--duration") {
       const std::string* v = value("--duration");
       if (v == nullptr) return kExitUsage;
@@ -515,6 +521,16 @@ int cmd_fly(const std::vector<std::string>& args) {
   if (Status st = feed.open_devices(); !st) return fail("fly", st);
 
   std::vector<std::unique_ptr<runtime::Module>> graph = modules::make_module_graph();
+  if (check_only) {
+    // The modules configure as in flight (in the replay scheduler: no DDS, no threads).
+    runtime::ReplayScheduler scheduler(*cfg);
+    for (auto& m : graph) scheduler.add_module(*m);
+    if (Status st = scheduler.configure(); !st) return fail("fly", st);
+    if (Status st = cfg->check_unclaimed(); !st) return fail("fly", st);
+    scheduler.stop();
+    std::printf("config ok: %s\n", config_path.c_str());
+    return kExitOk;
+  }
   if (Status st = make_dirs(out_dir); !st) return fail("fly", st);
   RunReport r;
   r.mode = "fly";
