@@ -221,7 +221,9 @@ const char* stop_reason_name(StopReason r);
 //                cholmod_ptranspose makes the lower-triangle copy it needs (5)
 //                and cholmod_super_numeric its dense update workspace (1));
 //                cholmod_solve2 reuses its outputs (0). Faster for graphs with
-//                dense loop-closure structure.
+//                dense loop-closure structure. It also runs OpenMP teams
+//                inside CHOLMOD (libgomp threads outside the static thread
+//                table): for tools and benchmarks, not the flight module.
 //   kAuto        CHOLMOD decides (supernodal when flops / nnz(L) is large).
 enum class LinearSolver : std::uint8_t { kSimplicial, kSupernodal, kAuto };
 

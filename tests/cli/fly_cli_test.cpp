@@ -48,8 +48,12 @@ std::string module_entry(const std::string& json, const std::string& name) {
   return json.substr(at, json.find('}', at) - at);
 }
 
+// Each test flies on its own DDS domain: ctest runs tests in parallel, and
+// a flight records every rt/... topic it hears on its domain.
+constexpr int kDomainDrivers = 101, kDomainStereo = 102, kDomainStall = 103, kDomainFaults = 104;
+
 std::string write_config(const std::string& name, const std::string& laser, const std::string& encoder,
-                         double duration_s) {
+                         double duration_s, int domain_id) {
   const std::string path = tmpdir() + "/" + name + ".yaml";
   std::ofstream f(path);
   f << "fly:\n"
@@ -57,7 +61,8 @@ std::string write_config(const std::string& name, const std::string& laser, cons
     << "  encoder: \"" << encoder << "\"\n"
     << "  replay: '" << kMission << "'\n"
     << "  replay_topics: [rt/gt/pose, rt/sensors/imu, rt/sensors/gps, rt/sensors/altimeter]\n"
-    << "  duration_s: " << duration_s << "\n";
+    << "  duration_s: " << duration_s << "\n"
+    << "dds:\n  domain_id: " << domain_id << "\n";
   return path;
 }
 
@@ -80,7 +85,7 @@ TEST(FlyCli, DriversFeedTheModulesOverDds) {
   auto e = laser_emulator();
   ASSERT_NE(e, nullptr);
   const std::string cfg = write_config("fly", "scip+tcp://127.0.0.1:" + std::to_string(e->tcp_port()),
-                                       "gpiod+sim://?a=0&b=1&index=2&laser_sync=3&cpr=4096&rev_hz=1", 4.0);
+                                       "gpiod+sim://?a=0&b=1&index=2&laser_sync=3&cpr=4096&rev_hz=1", 4.0, kDomainDrivers);
   const std::string out = tmpdir() + "/fly";
   const CliRun r = test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly --config '" + cfg + "' --out '" + out + "'");
   ASSERT_EQ(r.code, 0) << r.out;
@@ -107,7 +112,8 @@ TEST(FlyCli, AStereoPairOfFakeCamerasFeedsTheCameraModules) {
                       << "  encoder: \"gpiod+sim://?a=0&b=1&index=2&camera_strobe=4&cpr=1024\"\n"
                       << "  replay: '" << kMission << "'\n"
                       << "  replay_topics: [rt/gt/pose]\n"
-                      << "  duration_s: 3\n";
+                      << "  duration_s: 3\n"
+                      << "dds:\n  domain_id: " << kDomainStereo << "\n";
   const std::string out = tmpdir() + "/stereo";
   const CliRun r = test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly --config '" + path + "' --out '" + out + "'");
   ASSERT_EQ(r.code, 0) << r.out;
@@ -148,7 +154,7 @@ TEST(FlyCli, AStalledSweepMotorZeroesTheLimits) {
   ASSERT_NE(e, nullptr);
   const std::string cfg =
       write_config("stall", "scip+tcp://127.0.0.1:" + std::to_string(e->tcp_port()),
-                   "gpiod+sim://?a=0&b=1&index=2&cpr=4096&rev_hz=1&stall_after_s=1.5", 5.0);
+                   "gpiod+sim://?a=0&b=1&index=2&cpr=4096&rev_hz=1&stall_after_s=1.5", 5.0, kDomainStall);
   const std::string out = tmpdir() + "/stall";
   const CliRun r = test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly --config '" + cfg + "' --out '" + out + "'");
   ASSERT_EQ(r.code, 0) << r.out;
@@ -184,13 +190,13 @@ TEST(FlyCli, AStalledSweepMotorZeroesTheLimits) {
 }
 
 TEST(FlyCli, ALaserThatIsNotThereExits5AndBadConfigsExit4) {
-  const std::string cfg = write_config("nolaser", "scip+tcp://127.0.0.1:1", "gpiod+sim://", 1.0);
+  const std::string cfg = write_config("nolaser", "scip+tcp://127.0.0.1:1", "gpiod+sim://", 1.0, kDomainFaults);
   const CliRun r = test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly --config '" + cfg + "' --out '" +
                                      tmpdir() + "/nolaser'");
   EXPECT_EQ(r.code, cli::kExitDevice) << r.out;
   EXPECT_NE(r.out.find("127.0.0.1:1"), std::string::npos) << r.out;
   // A gpiochip that is not there (this machine has none).
-  const std::string chip = write_config("nochip", "scip+tcp://127.0.0.1:1", "gpiod://gpiochip9?a=1&b=2", 1.0);
+  const std::string chip = write_config("nochip", "scip+tcp://127.0.0.1:1", "gpiod://gpiochip9?a=1&b=2", 1.0, kDomainFaults);
   const CliRun c = test::run_command(std::string(RIVERMAP_CLI_PATH) + " fly --config '" + chip + "' --out '" +
                                      tmpdir() + "/nochip'");
   EXPECT_EQ(c.code, cli::kExitDevice) << c.out;

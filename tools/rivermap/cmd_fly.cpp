@@ -181,11 +181,13 @@ class DriverFeed final : public FlightFeed {
       namespace arv = drivers::aravis_camera;
       Result<arv::CameraConfig> base = arv::AravisCameraDriver::config_from(cfg_);
       if (!base) return base.status();
-      bool fake = false;
+      bool any_fake = false, all_fake = true;
       auto parse = [&](const char* key, const std::string& uri) -> Result<arv::CameraConfig> {
         Result<arv::CameraConfig> c = arv::parse_uri(uri, *base);
         if (!c) return Status(ErrorCode::kConfig, std::string("fly.") + key + ": " + c.status().message());
-        fake = fake || c->device.rfind("Fake", 0) == 0;
+        const bool fake = c->device.rfind("Fake", 0) == 0;
+        any_fake = any_fake || fake;
+        all_fake = all_fake && fake;
         return c;
       };
       if (!fly_.stereo_left.empty()) {
@@ -205,8 +207,10 @@ class DriverFeed final : public FlightFeed {
         aravis_cfg_ = *c;
         aravis_api_ = std::make_unique<arv::AravisCameraApi>();
       }
-      // Aravis' in-process fake cameras (device ids Fake_*) need its Fake interface.
-      if (fake) arv::set_aravis_interfaces({.gige = true, .usb3 = true, .fake = true});
+      // Aravis' in-process fake cameras (device ids Fake_*) need its Fake
+      // interface; with fakes only, GigE and USB3 stay off, so that no
+      // discovery packet leaves the machine.
+      if (any_fake) arv::set_aravis_interfaces({.gige = !all_fake, .usb3 = !all_fake, .fake = true});
     } else if (!fly_.camera.empty()) {
       namespace v4l = drivers::v4l2_camera;
       if (fly_.camera.rfind("v4l2://", 0) != 0) {

@@ -179,8 +179,9 @@ Result<ProbeReport> probe_aravis(const std::string& uri, const ProbeOptions& opt
   rep.kind = "image";
   const SteadyClock clock(0);
   Status write_error = Status::ok();
-  // Aravis' in-process fake cameras (device ids Fake_*) need its Fake interface.
-  if (cfg->device.rfind("Fake", 0) == 0) set_aravis_interfaces({.gige = true, .usb3 = true, .fake = true});
+  // Aravis' in-process fake cameras (device ids Fake_*) need its Fake
+  // interface, and only it: no discovery packet leaves the machine.
+  if (cfg->device.rfind("Fake", 0) == 0) set_aravis_interfaces({.gige = false, .usb3 = false, .fake = true});
   AravisCameraApi api;
   AravisCameraDriver camera(*cfg, api, clock,
                             [&](const msg::Image& im, const FrameMeta&) { take_image(im, opt, rep, writer, write_error); });
