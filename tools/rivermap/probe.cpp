@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <initializer_list>
 #include <limits>
 #include <memory>
 #include <optional>
@@ -39,6 +40,23 @@ std::string json_number(double v) {
   char buf[32];
   std::snprintf(buf, sizeof buf, "%.4f", v);
   return buf;
+}
+
+// Polls a driver until the report holds opt.count messages, the timeout
+// passes, or poll returns false (stop requested / poll failed).
+template <typename Poll>
+void poll_until_done(const ProbeOptions& opt, const ProbeReport& rep, Poll&& poll) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(opt.timeout_s);
+  while (rep.messages < static_cast<std::uint64_t>(opt.count) && std::chrono::steady_clock::now() < deadline) {
+    if (!poll()) break;
+  }
+}
+
+// Copies the non-zero counters of a driver's health into the report.
+void add_errors(ProbeReport& rep, std::initializer_list<std::pair<const char*, std::uint64_t>> counts) {
+  for (const auto& [k, n] : counts) {
+    if (n > 0) rep.errors[k] = n;
+  }
 }
 
 // ---- Hokuyo (SCIP 2.0) ----------------------------------------------------------
@@ -98,10 +116,7 @@ Result<ProbeReport> probe_scip(const std::string& uri, const UriParts& parts, co
   const DeviceInfo info = driver.device_info();
   rep.device = std::string(info.vendor.data()) + " / " + info.product.data() + ", firmware " + info.firmware.data() +
                ", serial " + info.serial.data();
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(opt.timeout_s);
-  while (rep.messages < static_cast<std::uint64_t>(opt.count) && std::chrono::steady_clock::now() < deadline) {
-    if (!driver.poll_once(kPollSliceMs)) break;
-  }
+  poll_until_done(opt, rep, [&] { return driver.poll_once(kPollSliceMs); });
   driver.stop();
   const DriverHealth h = driver.health();
   for (std::size_t k = 0; k < static_cast<std::size_t>(ErrorKind::kCount); ++k) {
@@ -152,19 +167,13 @@ Result<ProbeReport> probe_v4l2(const std::string& uri, const ProbeOptions& opt, 
   if (Status st = camera.open(); !st) return Status(ErrorCode::kUnavailable, st.message());
   if (Status st = camera.start(); !st) return Status(ErrorCode::kUnavailable, st.message());
   rep.device = describe(camera.format());
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(opt.timeout_s);
-  while (rep.messages < static_cast<std::uint64_t>(opt.count) && std::chrono::steady_clock::now() < deadline) {
-    if (!camera.poll_once(kPollSliceMs)) break;
-  }
+  poll_until_done(opt, rep, [&] { return camera.poll_once(kPollSliceMs); });
   camera.stop();
   const CameraHealth h = camera.health();
-  const std::pair<const char*, std::uint64_t> counts[] = {
+  add_errors(rep, {
       {"dropped", h.dropped},     {"error_frames", h.error_frames}, {"short_frames", h.short_frames},
       {"timeouts", h.timeouts},   {"restarts", h.restarts},         {"reconnects", h.reconnects},
-      {"io_errors", h.io_errors}, {"non_monotonic_stamps", h.non_monotonic_stamps}};
-  for (const auto& [k, n] : counts) {
-    if (n > 0) rep.errors[k] = n;
-  }
+      {"io_errors", h.io_errors}, {"non_monotonic_stamps", h.non_monotonic_stamps}});
   if (!write_error) return write_error;
   return rep;
 }
@@ -189,22 +198,16 @@ Result<ProbeReport> probe_aravis(const std::string& uri, const ProbeOptions& opt
   const CameraSettings cs = camera.settings();
   rep.device = std::string(cs.vendor.data()) + " " + cs.model.data() + ", serial " + cs.serial.data() + ", " +
                cs.pixel_format.data() + " " + std::to_string(cs.width) + "x" + std::to_string(cs.height);
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(opt.timeout_s);
-  while (rep.messages < static_cast<std::uint64_t>(opt.count) && std::chrono::steady_clock::now() < deadline) {
-    if (!camera.poll_once(kPollSliceMs)) break;
-  }
+  poll_until_done(opt, rep, [&] { return camera.poll_once(kPollSliceMs); });
   camera.stop();
   const CameraHealth h = camera.health();
-  const std::pair<const char*, std::uint64_t> counts[] = {{"incomplete", h.incomplete},
+  add_errors(rep, {{"incomplete", h.incomplete},
                                                           {"format_mismatches", h.format_mismatches},
                                                           {"stream_failed", h.stream_failed},
                                                           {"stream_underruns", h.stream_underruns},
                                                           {"timeouts", h.timeouts},
                                                           {"devices_lost", h.devices_lost},
-                                                          {"reconnects", h.connects > 1 ? h.connects - 1 : 0}};
-  for (const auto& [k, n] : counts) {
-    if (n > 0) rep.errors[k] = n;
-  }
+                                                          {"reconnects", h.connects > 1 ? h.connects - 1 : 0}});
   if (!write_error) return write_error;
   return rep;
 }
@@ -272,15 +275,12 @@ Result<ProbeReport> probe_gpiod(const std::string& uri, const ProbeOptions& opt,
   }
   driver.stop();
   const gpio::DriverHealth h = driver.health();
-  const std::pair<const char*, std::uint64_t> counts[] = {{"missed_edges", h.illegal_transitions},
+  add_errors(rep, {{"missed_edges", h.illegal_transitions},
                                                           {"bounces", h.bounces_filtered},
                                                           {"index_errors", h.index_errors},
                                                           {"stalls", h.stalls},
                                                           {"sync_glitches", h.glitches},
-                                                          {"source_errors", h.source_errors}};
-  for (const auto& [k, n] : counts) {
-    if (n > 0) rep.errors[k] = n;
-  }
+                                                          {"source_errors", h.source_errors}});
   if (sync_pulses > 0) rep.first.emplace_back("sync_pulses", std::to_string(sync_pulses));
   if (!poll_status) return Status(ErrorCode::kUnavailable, poll_status.message());
   if (!write_error) return write_error;
