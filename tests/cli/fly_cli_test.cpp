@@ -131,8 +131,16 @@ TEST(FlyCli, AStereoPairOfFakeCamerasFeedsTheCameraModules) {
   ASSERT_NE(w, std::string::npos) << json;
   const long without = std::stol(json.substr(w + 20));
   EXPECT_EQ(restamped + without, pairs) << json;
-  // The camera modules stepped on the pairs.
-  EXPECT_GE(json_number(module_entry(json, "stereo_vo"), "\"steps\": "), 10) << json;
+  // The camera modules stepped on the pairs: every pair is a step or a
+  // counted drop (one may still be in flight at shutdown). Under a sanitizer
+  // on 2 cores the VO's bounded queue drops some; without one, none.
+  const long vo_steps = json_number(module_entry(json, "stereo_vo"), "\"steps\": ");
+  const long vo_dropped = json_number(module_entry(json, "stereo_vo"), "\"dropped\": ");
+  EXPECT_GE(vo_steps + vo_dropped, pairs - 1) << json;
+  EXPECT_GE(vo_steps, 1) << json;
+#ifndef RIVERMAP_SANITIZED
+  EXPECT_GE(vo_steps, 10) << json;
+#endif
   EXPECT_GE(json_number(module_entry(json, "river_segmentation"), "\"steps\": "), 5) << json;
 }
 
