@@ -249,6 +249,9 @@ struct SparseLm::Impl {
   std::vector<double> d;         // Marquardt scaling
   std::vector<double> x_new;     // candidate ambient values
   std::vector<double> dx;        // the LM step (tangent)
+  std::vector<double> rhs;       // right-hand side scratch (tangent)
+  std::vector<double> unit;      // covariance solves: e_k and its solution
+  std::vector<double> unit_out;
 
   cholmod_common common{};
   bool common_started = false;
@@ -290,8 +293,20 @@ struct SparseLm::Impl {
   // Evaluates all factors with Jacobians at the problem's values; fills
   // res_w, jac_w, weights, chi2, h_values, g, d, cost, gradient_max.
   bool linearize();
-  // Solves (H + lambda D) dx = -g into x->x; false if not positive definite.
+  // Factorizes H + damping D into l; false if not positive definite.
+  bool factorize(double damping, bool& cholmod_error);
+  // out = (factored matrix)^-1 rhs (n doubles each; may not alias).
+  bool solve_factored(const double* rhs, double* out, bool& cholmod_error);
+  // Solves (H + lambda D) dx = -g into dx; false if not positive definite.
   bool solve_damped(bool& cholmod_error);
+  // The structure prepare() was built for (restart() checks it).
+  std::size_t prepared_variables = 0;
+  std::size_t prepared_factors = 0;
+  std::vector<unsigned char> prepared_constant;  // per variable
+  // Resets the per-solve counters (prepare() and restart()).
+  void reset_counters();
+  // After linearize(): the stop tests that hold before any step.
+  void initial_stop_tests();
   bool candidate_cost(double& out) const;
 };
 
@@ -368,16 +383,16 @@ bool SparseLm::Impl::linearize() {
   return std::isfinite(cost) && std::isfinite(gradient_max);
 }
 
-bool SparseLm::Impl::solve_damped(bool& cholmod_error) {
+bool SparseLm::Impl::factorize(double damping, bool& cholmod_error) {
   cholmod_error = false;
   auto* ax = static_cast<double*>(a->x);
   std::copy(h_values.begin(), h_values.end(), ax);
-  for (int i = 0; i < n; ++i) {
-    const auto is = static_cast<std::size_t>(i);
-    ax[diag_index[is]] += lambda * d[is];
+  if (damping != 0.0) {
+    for (int i = 0; i < n; ++i) {
+      const auto is = static_cast<std::size_t>(i);
+      ax[diag_index[is]] += damping * d[is];
+    }
   }
-  auto* bx = static_cast<double*>(b->x);
-  for (int i = 0; i < n; ++i) bx[i] = -g[static_cast<std::size_t>(i)];
   ++factorize_this_solve;
   ++factorize_total;
   cholmod_factorize(a, l, &common);
@@ -386,6 +401,11 @@ bool SparseLm::Impl::solve_damped(bool& cholmod_error) {
     cholmod_error = true;
     return false;
   }
+  return true;
+}
+
+bool SparseLm::Impl::solve_factored(const double* rhs, double* out, bool& cholmod_error) {
+  cholmod_error = false;
   if (!l->is_super && l->is_ll && l->ordering == CHOLMOD_NATURAL) {
     // Simplicial L L^T in the natural order: both triangular solves here
     // (cholmod_solve2 mallocs two blocks per call on a simplicial factor).
@@ -393,31 +413,39 @@ bool SparseLm::Impl::solve_damped(bool& cholmod_error) {
     const auto* li = static_cast<const int*>(l->i);
     const auto* lnz = static_cast<const int*>(l->nz);
     const auto* lx = static_cast<const double*>(l->x);
-    for (int i = 0; i < n; ++i) dx[static_cast<std::size_t>(i)] = -g[static_cast<std::size_t>(i)];
+    std::copy(rhs, rhs + n, out);
     for (int j = 0; j < n; ++j) {  // L y = b (the diagonal comes first in each column)
       const int p0 = lp[j];
-      const double yj = dx[static_cast<std::size_t>(j)] / lx[p0];
-      dx[static_cast<std::size_t>(j)] = yj;
-      for (int k = p0 + 1; k < p0 + lnz[j]; ++k) dx[static_cast<std::size_t>(li[k])] -= lx[k] * yj;
+      const double yj = out[j] / lx[p0];
+      out[j] = yj;
+      for (int k = p0 + 1; k < p0 + lnz[j]; ++k) out[li[k]] -= lx[k] * yj;
     }
     for (int j = n - 1; j >= 0; --j) {  // L^T x = y
       const int p0 = lp[j];
-      double acc = dx[static_cast<std::size_t>(j)];
-      for (int k = p0 + 1; k < p0 + lnz[j]; ++k) acc -= lx[k] * dx[static_cast<std::size_t>(li[k])];
-      dx[static_cast<std::size_t>(j)] = acc / lx[p0];
+      double acc = out[j];
+      for (int k = p0 + 1; k < p0 + lnz[j]; ++k) acc -= lx[k] * out[li[k]];
+      out[j] = acc / lx[p0];
     }
   } else {
+    auto* bx = static_cast<double*>(b->x);
+    std::copy(rhs, rhs + n, bx);
     if (!cholmod_solve2(CHOLMOD_A, l, b, nullptr, &x, nullptr, &y, &e, &common)) {
       cholmod_error = true;
       return false;
     }
     const auto* xx = static_cast<const double*>(x->x);
-    std::copy(xx, xx + n, dx.begin());
+    std::copy(xx, xx + n, out);
   }
   for (int i = 0; i < n; ++i) {
-    if (!std::isfinite(dx[static_cast<std::size_t>(i)])) return false;
+    if (!std::isfinite(out[i])) return false;
   }
   return true;
+}
+
+bool SparseLm::Impl::solve_damped(bool& cholmod_error) {
+  if (!factorize(lambda, cholmod_error)) return false;
+  for (int i = 0; i < n; ++i) rhs[static_cast<std::size_t>(i)] = -g[static_cast<std::size_t>(i)];
+  return solve_factored(rhs.data(), dx.data(), cholmod_error);
 }
 
 bool SparseLm::Impl::candidate_cost(double& out) const {
@@ -445,13 +473,7 @@ Status SparseLm::prepare(Problem& problem, const LmOptions& options) {
   s.release();
   s.problem = &problem;
   s.options = options;
-  s.iterations = 0;
-  s.accepted = 0;
-  s.analyze_this_solve = 0;
-  s.factorize_this_solve = 0;
-  s.reason = StopReason::kNotStarted;
-  s.done = false;
-  s.nu = kNielsenInitialNu;
+  s.reset_counters();
   if (options.max_iterations < 0 || !(options.initial_lambda > 0.0) || !(options.max_lambda > options.initial_lambda) ||
       !(options.min_diagonal > 0.0) || !(options.max_diagonal >= options.min_diagonal)) {
     return Status(ErrorCode::kInvalidArgument, "LmOptions out of range");
@@ -635,6 +657,9 @@ Status SparseLm::prepare(Problem& problem, const LmOptions& options) {
   s.g.assign(static_cast<std::size_t>(s.n), 0.0);
   s.d.assign(static_cast<std::size_t>(s.n), 0.0);
   s.dx.assign(static_cast<std::size_t>(s.n), 0.0);
+  s.rhs.assign(static_cast<std::size_t>(s.n), 0.0);
+  s.unit.assign(static_cast<std::size_t>(s.n), 0.0);
+  s.unit_out.assign(static_cast<std::size_t>(s.n), 0.0);
   s.x_new = problem.values_;
 
   if (!s.linearize()) {
@@ -661,16 +686,93 @@ Status SparseLm::prepare(Problem& problem, const LmOptions& options) {
   bool cholmod_error = false;
   (void)s.solve_damped(cholmod_error);
   if (cholmod_error) return Status(ErrorCode::kInternal, "CHOLMOD factorization failed");
-
-  if (s.gradient_max <= options.gradient_tolerance) {
-    s.reason = StopReason::kGradientTolerance;
-    s.done = true;
-  } else if (options.max_iterations == 0) {
-    s.reason = StopReason::kMaxIterations;
-    s.done = true;
+  s.prepared_variables = problem.variables_.size();
+  s.prepared_factors = problem.factors_.size();
+  s.prepared_constant.resize(problem.variables_.size());
+  for (std::size_t v = 0; v < problem.variables_.size(); ++v) {
+    s.prepared_constant[v] = problem.variables_[v].constant ? 1 : 0;
   }
+  s.initial_stop_tests();
   return Status::ok();
 }
+
+void SparseLm::Impl::reset_counters() {
+  iterations = 0;
+  accepted = 0;
+  analyze_this_solve = 0;
+  factorize_this_solve = 0;
+  reason = StopReason::kNotStarted;
+  done = false;
+  nu = kNielsenInitialNu;
+}
+
+void SparseLm::Impl::initial_stop_tests() {
+  if (gradient_max <= options.gradient_tolerance) {
+    reason = StopReason::kGradientTolerance;
+    done = true;
+  } else if (options.max_iterations == 0) {
+    reason = StopReason::kMaxIterations;
+    done = true;
+  }
+}
+
+Status SparseLm::restart(const LmOptions& options) {
+  Impl& s = *impl_;
+  if (s.problem == nullptr || (s.n > 0 && s.l == nullptr)) {
+    return Status(ErrorCode::kInvalidArgument, "restart() before a successful prepare()");
+  }
+  const Problem& p = *s.problem;
+  bool same = p.variables_.size() == s.prepared_variables && p.factors_.size() == s.prepared_factors;
+  for (std::size_t v = 0; same && v < p.variables_.size(); ++v) {
+    same = (p.variables_[v].constant ? 1 : 0) == s.prepared_constant[v];
+  }
+  if (!same) return Status(ErrorCode::kInvalidArgument, "restart(): the problem's structure changed since prepare()");
+  if (options.linear_solver != s.options.linear_solver) {
+    return Status(ErrorCode::kInvalidArgument, "restart(): the linear solver differs from prepare()'s");
+  }
+  if (options.max_iterations < 0 || !(options.initial_lambda > 0.0) || !(options.max_lambda > options.initial_lambda) ||
+      !(options.min_diagonal > 0.0) || !(options.max_diagonal >= options.min_diagonal)) {
+    return Status(ErrorCode::kInvalidArgument, "LmOptions out of range");
+  }
+  s.options = options;
+  s.reset_counters();
+  if (!s.linearize()) {
+    s.reason = StopReason::kNumericalFailure;
+    s.done = true;
+    return Status(ErrorCode::kInvalidArgument, "a factor cannot be evaluated (or is not finite) at the initial values");
+  }
+  s.initial_cost = s.cost;
+  s.lambda = options.initial_lambda;
+  if (s.n == 0) {
+    s.reason = StopReason::kGradientTolerance;
+    s.done = true;
+    return Status::ok();
+  }
+  s.initial_stop_tests();
+  return Status::ok();
+}
+
+bool SparseLm::marginal_covariance(VariableId v, double* out_row_major) {
+  Impl& s = *impl_;
+  if (s.problem == nullptr || v < 0 || static_cast<std::size_t>(v) >= s.var_block_offset.size()) return false;
+  const int off = s.var_block_offset[static_cast<std::size_t>(v)];
+  if (off < 0 || s.l == nullptr) return false;
+  const int dim = s.problem->variables_[static_cast<std::size_t>(v)].tangent;
+  bool cholmod_error = false;
+  if (!s.factorize(0.0, cholmod_error)) return false;
+  for (int c = 0; c < dim; ++c) {
+    std::fill(s.unit.begin(), s.unit.end(), 0.0);
+    s.unit[static_cast<std::size_t>(off + c)] = 1.0;
+    if (!s.solve_factored(s.unit.data(), s.unit_out.data(), cholmod_error)) return false;
+    for (int r = 0; r < dim; ++r) out_row_major[r * dim + c] = s.unit_out[static_cast<std::size_t>(off + r)];
+  }
+  return true;
+}
+
+double SparseLm::cost() const { return impl_->cost; }
+int SparseLm::iterations() const { return impl_->iterations; }
+double SparseLm::factor_weight(FactorId f) const { return impl_->weights[static_cast<std::size_t>(f)]; }
+double SparseLm::factor_chi2(FactorId f) const { return impl_->chi2[static_cast<std::size_t>(f)]; }
 
 bool SparseLm::step() {
   Impl& s = *impl_;

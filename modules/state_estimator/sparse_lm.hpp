@@ -275,6 +275,27 @@ class SparseLm {
   // The report (allocates the per-factor vectors).
   LmReport finish() const;
 
+  // Starts another solve of the problem prepare() was given, from its
+  // current values, reusing the pattern, the block ordering and CHOLMOD's
+  // symbolic factorization (a sliding window with a fixed slot layout:
+  // values and factor measurements change, the structure does not). The
+  // variables, factors and constant flags must be those of prepare(), and
+  // the linear solver the same. Then step() as after prepare(). No heap
+  // allocation.
+  Status restart(const LmOptions& options);
+  // The marginal covariance (H^-1)_vv of free variable v at the last
+  // linearization (undamped H = J^T W J, tangent coordinates, row-major
+  // tangent x tangent) into out. False if v is constant or H is not
+  // positive definite. One numeric factorization plus `tangent` solves; no
+  // heap allocation for the simplicial solver.
+  bool marginal_covariance(VariableId v, double* out_row_major);
+  // The last linearization's cost, iteration count, and per factor the IRLS
+  // weight rho'(s) and s = |r_w|^2 (allocation-free views of the report).
+  double cost() const;
+  int iterations() const;
+  double factor_weight(FactorId f) const;
+  double factor_chi2(FactorId f) const;
+
   // prepare + step loop + finish.
   Result<LmReport> solve(Problem& problem, const LmOptions& options);
 

@@ -41,6 +41,7 @@ class RosenbrockFactor final : public Factor {
 class PriorFactor final : public Factor {
  public:
   explicit PriorFactor(Eigen::Vector3d target) : target_(std::move(target)) {}
+  void set_target(const Eigen::Vector3d& target) { target_ = target; }
   int residual_dim() const override { return 3; }
   bool evaluate(const double* const* p, double* r, double* const* j) const override {
     for (int k = 0; k < 3; ++k) r[k] = p[0][k] - target_[k];
@@ -423,6 +424,88 @@ TEST(SparseLm, AnalysesOnceAndIteratesWithoutHeapAllocation) {
                 r.analyze_calls, static_cast<unsigned long>(ours_only), static_cast<unsigned long>(cholmod_steps),
                 static_cast<unsigned long>(cholmod_prepare));
   }
+}
+
+// A linear chain x0 - x1 - x2 (R^3 each) with a prior on x0: the covariance
+// of x2 is the sum of the variances along the chain, per axis.
+TEST(SparseLm, MarginalCovarianceOfALinearChainIsTheSumOfVariances) {
+  for (LinearSolver ls : {LinearSolver::kSimplicial, LinearSolver::kSupernodal}) {
+    Problem p;
+    auto m = std::make_shared<EuclideanManifold>(3);
+    const double zero[3] = {0.0, 0.0, 0.0};
+    VariableId x[3];
+    for (VariableId& v : x) v = *p.add_variable(zero, m);
+    const Eigen::Vector3d prior_var(0.25, 1.0, 4.0);
+    const Eigen::Vector3d step1_var(0.5, 0.5, 2.0);
+    const Eigen::Vector3d step2_var(1.0, 3.0, 0.1);
+    const VariableId v0[1] = {x[0]};
+    const VariableId v01[2] = {x[0], x[1]};
+    const VariableId v12[2] = {x[1], x[2]};
+    (void)*p.add_factor(std::make_unique<PriorFactor>(Eigen::Vector3d(1, 2, 3)), v0,
+                        Eigen::Matrix3d(prior_var.cwiseInverse().asDiagonal()));
+    (void)*p.add_factor(std::make_unique<DifferenceFactor>(Eigen::Vector3d(1, 0, 0)), v01,
+                        Eigen::Matrix3d(step1_var.cwiseInverse().asDiagonal()));
+    (void)*p.add_factor(std::make_unique<DifferenceFactor>(Eigen::Vector3d(0, 1, 0)), v12,
+                        Eigen::Matrix3d(step2_var.cwiseInverse().asDiagonal()));
+    LmOptions o;
+    o.linear_solver = ls;
+    SparseLm lm;
+    ASSERT_TRUE(lm.solve(p, o).is_ok());
+    EXPECT_NEAR(p.value(x[2])[0], 2.0, 1e-9);
+    EXPECT_NEAR(p.value(x[2])[1], 3.0, 1e-9);
+    EXPECT_NEAR(p.value(x[2])[2], 3.0, 1e-9);
+    double cov[9];
+    ASSERT_TRUE(lm.marginal_covariance(x[2], cov));
+    const Eigen::Vector3d expected = prior_var + step1_var + step2_var;
+    for (int r = 0; r < 3; ++r) {
+      for (int c = 0; c < 3; ++c) EXPECT_NEAR(cov[r * 3 + c], r == c ? expected[r] : 0.0, 1e-9) << r << c;
+    }
+    ASSERT_TRUE(lm.marginal_covariance(x[0], cov));
+    for (int r = 0; r < 3; ++r) EXPECT_NEAR(cov[r * 4], prior_var[r], 1e-9);
+  }
+}
+
+// restart(): a new measurement, the same structure; the symbolic analysis is
+// reused and neither the restart nor its iterations allocate.
+TEST(SparseLm, RestartReusesTheAnalysisAndDoesNotAllocate) {
+  Problem p;
+  auto m = std::make_shared<EuclideanManifold>(3);
+  const double zero[3] = {0.0, 0.0, 0.0};
+  const VariableId a = *p.add_variable(zero, m);
+  const VariableId b = *p.add_variable(zero, m);
+  auto prior = std::make_unique<PriorFactor>(Eigen::Vector3d(1, 2, 3));
+  PriorFactor* prior_ptr = prior.get();
+  const VariableId va[1] = {a};
+  const VariableId vab[2] = {a, b};
+  (void)*p.add_factor(std::move(prior), va, Eigen::Matrix3d::Identity());
+  (void)*p.add_factor(std::make_unique<DifferenceFactor>(Eigen::Vector3d(1, 1, 1)), vab, Eigen::Matrix3d::Identity());
+  LmOptions o;
+  SparseLm lm;
+  ASSERT_TRUE(lm.solve(p, o).is_ok());
+  EXPECT_NEAR(p.value(b)[2], 4.0, 1e-9);
+  int solves_checked = 0;
+  std::uint64_t allocations = 0;
+  {
+    rivermap::test::AllocationScope scope;
+    for (int k = 1; k <= 3; ++k) {
+      prior_ptr->set_target(Eigen::Vector3d(1.0 * k, -2.0 * k, 0.5 * k));
+      if (!lm.restart(o).is_ok()) break;
+      while (lm.step()) {
+      }
+      if (std::abs(p.value(b)[0] - (1.0 * k + 1.0)) < 1e-9 && std::abs(p.value(b)[1] - (-2.0 * k + 1.0)) < 1e-9) {
+        ++solves_checked;
+      }
+    }
+    allocations = scope.allocations();
+  }
+  EXPECT_EQ(solves_checked, 3);
+  EXPECT_EQ(allocations, 0u);
+  EXPECT_EQ(lm.analyze_call_count(), 1);
+  // A changed structure is refused, naming the reason.
+  (void)*p.add_variable(zero, m);
+  const Status st = lm.restart(o);
+  EXPECT_FALSE(st.is_ok());
+  EXPECT_NE(st.message().find("structure"), std::string::npos) << st.message();
 }
 
 TEST(SparseLm, SimplicialAndSupernodalAgree) {
