@@ -51,3 +51,10 @@ add_dependencies(fly_cli_test rivermap)
 rivermap_test(posegraph_cli_test SOURCES cli/posegraph_cli_test.cpp DEPS rivermap_state_estimator_core PROPERTIES TIMEOUT 120)
 target_compile_definitions(posegraph_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>")
 add_dependencies(posegraph_cli_test rivermap)
+
+# `rivermap segment` on synthetic river scenes the test draws with OpenCV (no fixture).
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
+rivermap_test(segment_cli_test SOURCES cli/segment_cli_test.cpp DEPS ${OpenCV_LIBS} PROPERTIES TIMEOUT 120)
+target_include_directories(segment_cli_test SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+target_compile_definitions(segment_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>")
+add_dependencies(segment_cli_test rivermap)

@@ -34,6 +34,7 @@ int cmd_calibrate_laser(const std::vector<std::string>& args);
 int cmd_probe(const std::vector<std::string>& args);
 int cmd_fly(const std::vector<std::string>& args);
 int cmd_posegraph(const std::vector<std::string>& args);
+int cmd_segment(const std::vector<std::string>& args);
 
 // The bundled default mission (the simulator's smoke mission, fixed seed):
 // generated on first use and cached (RIVERMAP_CACHE_DIR, else

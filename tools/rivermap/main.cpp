@@ -33,6 +33,8 @@ commands:
         drivers -> modules -> DDS at real time, devices from the config
   posegraph IN.g2o [--out OUT.g2o] [--json]
         optimize an SE3 pose graph with the estimator's LM / CHOLMOD core
+  segment IMAGES_DIR --out DIR (--attitude FILE | --horizon ROW) [--gt MASKS_DIR]
+        the river segmenter on a folder of images: masks, overlays, error table
 
 `rivermap <command> --help` describes each command.
 exit codes: 0 ok, 1 job failed, 2 usage, 3 bad input file, 4 bad config, 5 device unavailable
@@ -59,6 +61,7 @@ int main(int argc, char** argv) {
   if (command == "probe") return rivermap::cli::cmd_probe(args);
   if (command == "fly") return rivermap::cli::cmd_fly(args);
   if (command == "posegraph") return rivermap::cli::cmd_posegraph(args);
+  if (command == "segment") return rivermap::cli::cmd_segment(args);
   std::fprintf(stderr, "rivermap: unknown command '%s'\n%s", command.c_str(), kUsage);
   return rivermap::cli::kExitUsage;
 }
