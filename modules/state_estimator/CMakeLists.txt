@@ -6,14 +6,19 @@ find_library(CHOLMOD_LIBRARY cholmod REQUIRED)
 find_library(SUITESPARSECONFIG_LIBRARY suitesparseconfig REQUIRED)
 
 rivermap_library(rivermap_state_estimator_core
-  SOURCES sparse_lm.cpp pose_graph.cpp g2o_io.cpp
+  SOURCES sparse_lm.cpp pose_graph.cpp g2o_io.cpp estimator_factors.cpp gyro_preintegration.cpp
+          sliding_window.cpp
   DEPS rivermap_core Eigen3::Eigen ${CHOLMOD_LIBRARY} ${SUITESPARSECONFIG_LIBRARY})
 target_include_directories(rivermap_state_estimator_core PUBLIC ${CHOLMOD_INCLUDE_DIR})
 
 if(RIVERMAP_BUILD_TESTS)
   rivermap_test(state_estimator_test
     SOURCES test/se3_test.cpp test/pose_graph_test.cpp test/sparse_lm_test.cpp test/g2o_io_test.cpp
+            test/estimator_factors_test.cpp test/gyro_preintegration_test.cpp
     DEPS rivermap_state_estimator_core PROPERTIES TIMEOUT 60)
+  rivermap_test(sliding_window_test
+    SOURCES test/sliding_window_test.cpp
+    DEPS rivermap_state_estimator_core PROPERTIES TIMEOUT 120)
 endif()
 
 # libFuzzer target: arbitrary bytes through the g2o reader (and, when they

@@ -1,0 +1,263 @@
+// Sliding-window estimator: known answers on a synthetic trajectory (exact
+// measurements give the truth back), the marginalization against a batch
+// solve of the whole trajectory (the Schur prior is exact at the optimum),
+// the GPS innovation gate on a 50 m jump, covariance growth through a VO
+// outage, bad input, and no heap allocation per node.
+#include "modules/state_estimator/sliding_window.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+#include <vector>
+
+#include "modules/state_estimator/pose_graph.hpp"
+#include "tests/support/alloc_counter.hpp"
+
+namespace rivermap::state_estimator {
+namespace {
+
+constexpr double kFrameDtS = 1.0 / 15.0;  // camera rate
+constexpr std::int64_t kFrameDtNs = 66'666'667;
+constexpr double kVoSigmaM = 0.02;
+constexpr double kVoSigmaRad = 0.002;
+constexpr double kGyroSigmaRad = 0.001;
+constexpr double kGravitySigmaRad = 0.01;
+constexpr double kGpsSigmaM = 2.5;
+constexpr double kAltSigmaM = 0.05;
+constexpr int kGpsEvery = 5;  // nodes
+
+// A meandering climb along the river: 3 m/s, yaw following the course,
+// small roll and pitch.
+Se3 truth(int k) {
+  const double t = k * kFrameDtS;
+  const double yaw = 0.3 + 0.2 * std::sin(0.3 * t);
+  const double roll = 0.05 * std::sin(0.7 * t);
+  const double pitch = 0.04 * std::cos(0.5 * t);
+  Se3 x;
+  x.q = Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()) * Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitY()) *
+        Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitX());
+  x.t_m = Eigen::Vector3d(3.0 * t + 100.0, 20.0 * std::sin(0.1 * t) - 50.0, 4.0 + 0.5 * std::sin(0.4 * t));
+  return x;
+}
+
+struct Noise {
+  double vo = 0.0;   // fraction of the sigmas applied
+  double gps = 0.0;
+  std::mt19937 rng{7};
+  std::normal_distribution<double> n{0.0, 1.0};
+  Eigen::Vector3d v3(double s) { return Eigen::Vector3d(n(rng), n(rng), n(rng)) * s; }
+};
+
+const Eigen::Vector3d kLever(0.1, 0.0, -0.2);
+
+NodeInput make_input(int k, Noise& noise, bool vo = true, bool gps = true) {
+  NodeInput in;
+  in.t_ns = 1'000'000'000 + k * kFrameDtNs;
+  const Se3 x = truth(k);
+  if (k > 0) {
+    const Se3 rel = truth(k - 1).inverse() * x;
+    if (vo) {
+      in.vo.translation_m = rel.t_m + noise.v3(kVoSigmaM * noise.vo);
+      in.vo.rotation = (rel.q * so3_exp(noise.v3(kVoSigmaRad * noise.vo))).normalized();
+      Vector6d s;
+      s << 1 / kVoSigmaM, 1 / kVoSigmaM, 1 / kVoSigmaM, 1 / kVoSigmaRad, 1 / kVoSigmaRad, 1 / kVoSigmaRad;
+      in.vo.sqrt_information = s.asDiagonal();
+      in.vo.active = true;
+    }
+    in.gyro.delta_q = rel.q;
+    in.gyro.d_rotation_d_bias = -kFrameDtS * Eigen::Matrix3d::Identity();
+    in.gyro.sqrt_information = Eigen::Matrix3d::Identity() / kGyroSigmaRad;
+    in.gyro.active = true;
+  }
+  EXPECT_TRUE(in.gravity.set_gravity_direction(x.q.conjugate() * Eigen::Vector3d(0, 0, -1)));
+  in.gravity.sqrt_information = Eigen::Matrix2d::Identity() / kGravitySigmaRad;
+  in.gravity.active = true;
+  if (gps && k % kGpsEvery == 0) {
+    in.gps.lever_arm_body_m = kLever;
+    in.gps.antenna_position_world_m = x * kLever + noise.v3(kGpsSigmaM * noise.gps);
+    in.gps.sqrt_information = Eigen::Matrix3d::Identity() / kGpsSigmaM;
+    in.gps.active = true;
+  }
+  in.altimeter.height_above_water_m = x.t_m.z();
+  in.altimeter.water_level_z_m = 0.0;
+  in.altimeter.sqrt_information = 1.0 / kAltSigmaM;
+  in.altimeter.active = true;
+  return in;
+}
+
+SlidingWindowConfig config_for(int nodes) {
+  SlidingWindowConfig c;
+  c.window_nodes = nodes;
+  c.start_orientation = truth(0).q;
+  c.lm.max_iterations = 20;
+  return c;
+}
+
+double position_error(const SlidingWindow& w, int k) { return (w.newest_position_m() - truth(k).t_m).norm(); }
+double rotation_error(const SlidingWindow& w, int k) {
+  return so3_log(truth(k).q.conjugate() * w.newest_orientation()).norm();
+}
+
+TEST(SlidingWindow, ExactMeasurementsGiveTheTrajectoryBack) {
+  SlidingWindow w;
+  ASSERT_TRUE(w.configure(config_for(10)).is_ok());
+  Noise noise;
+  int marginalized = 0;
+  for (int k = 0; k < 60; ++k) {
+    auto r = w.add_node(make_input(k, noise));
+    ASSERT_TRUE(r.is_ok()) << r.status().message();
+    marginalized += r->marginalized ? 1 : 0;
+    EXPECT_TRUE(r->covariance_ok) << k;
+    EXPECT_EQ(r->vo_downweighted, 0);
+    EXPECT_FALSE(r->gps_gated) << k;
+    EXPECT_LT(position_error(w, k), 1e-6) << k;
+    EXPECT_LT(rotation_error(w, k), 1e-8) << k;
+    EXPECT_LT(w.newest_bias_rad_s().norm(), 1e-8) << k;
+  }
+  EXPECT_EQ(w.size(), 10);
+  EXPECT_EQ(marginalized, 50);
+  EXPECT_TRUE(w.anchored());
+  // Every node of the window, not only the newest.
+  for (int i = 0; i < w.size(); ++i) EXPECT_LT((w.node_position_m(i) - truth(50 + i).t_m).norm(), 1e-6) << i;
+}
+
+// At the optimum, marginalizing the oldest node by the Schur complement
+// keeps exactly the information the batch problem has: the newest node's
+// covariance from a 5-node window equals that of the whole 40-node batch.
+TEST(SlidingWindow, MarginalizationKeepsTheBatchCovariance) {
+  constexpr int kNodes = 40;
+  SlidingWindow window;
+  SlidingWindow batch;
+  ASSERT_TRUE(window.configure(config_for(5)).is_ok());
+  ASSERT_TRUE(batch.configure(config_for(kNodes)).is_ok());
+  Noise n1;
+  Noise n2;
+  for (int k = 0; k < kNodes; ++k) {
+    ASSERT_TRUE(window.add_node(make_input(k, n1)).is_ok());
+    ASSERT_TRUE(batch.add_node(make_input(k, n2)).is_ok());
+  }
+  const Matrix6d& a = window.newest_covariance();
+  const Matrix6d& b = batch.newest_covariance();
+  EXPECT_LT((a - b).norm() / b.norm(), 1e-6) << "window\n" << a << "\nbatch\n" << b;
+  // Dropping instead of marginalizing would lose the older GPS fixes: the
+  // covariance would be larger. It is not the start prior's either.
+  EXPECT_LT(a(0, 0), 4.0 * kGpsSigmaM * kGpsSigmaM);
+}
+
+TEST(SlidingWindow, AFiftyMetreGpsJumpIsGatedAndTheEstimateHolds) {
+  SlidingWindow w;
+  ASSERT_TRUE(w.configure(config_for(20)).is_ok());
+  Noise noise;
+  noise.vo = 1.0;
+  noise.gps = 1.0;
+  int gated = 0;
+  int gated_at_jump = 0;
+  double worst_m = 0.0;
+  for (int k = 0; k < 300; ++k) {
+    NodeInput in = make_input(k, noise);
+    const bool jump = k >= 150 && k < 160 && in.gps.active;
+    if (jump) in.gps.antenna_position_world_m += Eigen::Vector3d(50.0, 0.0, 0.0);
+    auto r = w.add_node(in);
+    ASSERT_TRUE(r.is_ok()) << r.status().message();
+    gated += r->gps_gated ? 1 : 0;
+    gated_at_jump += (jump && r->gps_gated) ? 1 : 0;
+    if (k >= 100) worst_m = std::max(worst_m, position_error(w, k));
+  }
+  EXPECT_EQ(gated_at_jump, 2);  // both jumped fixes in 150..159 (every 5th node)
+  EXPECT_EQ(gated, 2);          // and no honest fix
+  EXPECT_LT(worst_m, 3.0);
+  std::printf("worst position error after 100 nodes: %.3f m, gated fixes %d\n", worst_m, gated);
+}
+
+TEST(SlidingWindow, AVoOutageGrowsTheCovarianceAndTheGyroCarriesTheAttitude) {
+  // A well-known start yaw, so that the position variance grows by the
+  // edges' translation noise, not by yaw uncertainty times distance.
+  SlidingWindowConfig c = config_for(10);
+  c.start_yaw_sigma_rad = 1e-3;
+  SlidingWindow w;
+  ASSERT_TRUE(w.configure(c).is_ok());
+  Noise noise;
+  // GPS anchors the first 30 nodes, then VO and GPS are both lost.
+  for (int k = 0; k < 30; ++k) ASSERT_TRUE(w.add_node(make_input(k, noise, true, true)).is_ok());
+  const double outage_var_m2 = 3.0 * std::pow(c.outage_speed_sigma_m_s * kFrameDtS, 2);  // per edge, trace
+  double last_var = w.newest_covariance().topLeftCorner<3, 3>().trace();
+  // Compare displacements (the anchor's own error is the GPS noise).
+  const Eigen::Vector3d start_est = w.newest_position_m();
+  const Eigen::Vector3d start_truth = truth(29).t_m;
+  for (int k = 30; k < 45; ++k) {
+    auto r = w.add_node(make_input(k, noise, false, false));
+    ASSERT_TRUE(r.is_ok());
+    EXPECT_TRUE(r->vo_predicted);
+    EXPECT_TRUE(r->covariance_ok);
+    const double var = w.newest_covariance().topLeftCorner<3, 3>().trace();
+    // Each predicted edge adds about its own variance (the altimeter holds z).
+    EXPECT_GT(var - last_var, 0.5 * outage_var_m2) << k;
+    EXPECT_LT(var - last_var, 1.5 * outage_var_m2) << k;
+    last_var = var;
+    // Exact gyro and gravity; the constant-velocity edge pulls a little.
+    EXPECT_LT(rotation_error(w, k), 2e-3) << k;
+    // The prediction at the last velocity: on this smooth path, within a
+    // few centimetres per frame of outage.
+    const Eigen::Vector3d moved_est = w.newest_position_m() - start_est;
+    EXPECT_LT((moved_est - (truth(k).t_m - start_truth)).norm(), 0.05 * (k - 29)) << k;
+  }
+  // VO back: the growth per frame drops to the VO's.
+  auto back = w.add_node(make_input(45, noise, true, false));
+  ASSERT_TRUE(back.is_ok());
+  EXPECT_FALSE(back->vo_predicted);
+  const double var_back = w.newest_covariance().topLeftCorner<3, 3>().trace();
+  EXPECT_LT(var_back - last_var, 0.2 * outage_var_m2);
+}
+
+TEST(SlidingWindow, BadInputIsRefusedAndLeavesTheWindowAsItWas) {
+  SlidingWindow w;
+  SlidingWindowConfig bad = config_for(1);
+  const Status st = w.configure(bad);
+  EXPECT_FALSE(st.is_ok());
+  EXPECT_NE(st.message().find("window_nodes"), std::string::npos);
+  ASSERT_TRUE(w.configure(config_for(5)).is_ok());
+  Noise noise;
+  for (int k = 0; k < 8; ++k) ASSERT_TRUE(w.add_node(make_input(k, noise)).is_ok());
+  const Eigen::Vector3d before = w.newest_position_m();
+  // Out of order, repeated time.
+  NodeInput old = make_input(7, noise);
+  EXPECT_FALSE(w.add_node(old).is_ok());
+  old.t_ns -= kFrameDtNs;
+  EXPECT_FALSE(w.add_node(old).is_ok());
+  // NaN in an active measurement.
+  NodeInput nan = make_input(8, noise);
+  nan.vo.translation_m.x() = std::nan("");
+  EXPECT_FALSE(w.add_node(nan).is_ok());
+  NodeInput inf = make_input(8, noise);
+  inf.gps.active = true;
+  inf.gps.antenna_position_world_m.y() = INFINITY;
+  EXPECT_FALSE(w.add_node(inf).is_ok());
+  EXPECT_EQ(w.size(), 5);
+  EXPECT_EQ((w.newest_position_m() - before).norm(), 0.0);
+  // And it carries on.
+  ASSERT_TRUE(w.add_node(make_input(8, noise)).is_ok());
+  EXPECT_LT(position_error(w, 8), 1e-6);
+}
+
+TEST(SlidingWindow, AddingANodeDoesNotAllocate) {
+  SlidingWindow w;
+  ASSERT_TRUE(w.configure(config_for(20)).is_ok());
+  Noise noise;
+  noise.vo = 1.0;
+  noise.gps = 1.0;
+  std::vector<NodeInput> inputs;
+  for (int k = 0; k < 60; ++k) inputs.push_back(make_input(k, noise));
+  std::uint64_t allocations = 0;
+  int ok = 0;
+  {
+    rivermap::test::AllocationScope scope;
+    for (const NodeInput& in : inputs) ok += w.add_node(in).is_ok() ? 1 : 0;
+    allocations = scope.allocations();
+  }
+  EXPECT_EQ(ok, 60);
+  EXPECT_EQ(allocations, 0u);
+}
+
+}  // namespace
+}  // namespace rivermap::state_estimator
