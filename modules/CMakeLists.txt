@@ -7,4 +7,4 @@ add_subdirectory(stereo_vo)
 add_subdirectory(state_estimator)
 
 # The module graph that `rivermap run` builds, in configure order.
-rivermap_library(rivermap_modules SOURCES registry.cpp DEPS rivermap_sensor_watchdog rivermap_laser_registration rivermap_velocity_limits rivermap_river_segmentation rivermap_stereo_vo)
+rivermap_library(rivermap_modules SOURCES registry.cpp DEPS rivermap_sensor_watchdog rivermap_laser_registration rivermap_velocity_limits rivermap_river_segmentation rivermap_stereo_vo rivermap_state_estimator)

@@ -3,6 +3,7 @@
 #include "modules/laser_registration/laser_registration.hpp"
 #include "modules/river_segmentation/river_segmentation.hpp"
 #include "modules/sensor_watchdog/sensor_watchdog.hpp"
+#include "modules/state_estimator/state_estimator.hpp"
 #include "modules/stereo_vo/stereo_vo.hpp"
 #include "modules/velocity_limits/velocity_limits.hpp"
 
@@ -15,6 +16,7 @@ std::vector<std::unique_ptr<runtime::Module>> make_module_graph() {
   graph.push_back(std::make_unique<VelocityLimitsModule>());
   graph.push_back(std::make_unique<RiverSegmentation>());
   graph.push_back(std::make_unique<StereoVo>());
+  graph.push_back(std::make_unique<StateEstimator>());
   return graph;
 }
 

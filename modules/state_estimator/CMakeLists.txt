@@ -11,11 +11,18 @@ rivermap_library(rivermap_state_estimator_core
   DEPS rivermap_core Eigen3::Eigen ${CHOLMOD_LIBRARY} ${SUITESPARSECONFIG_LIBRARY})
 target_include_directories(rivermap_state_estimator_core PUBLIC ${CHOLMOD_INCLUDE_DIR})
 
+# The module around the window (state_estimator.hpp is its specification).
+rivermap_library(rivermap_state_estimator SOURCES state_estimator.cpp
+  DEPS rivermap_state_estimator_core rivermap_runtime)
+
 if(RIVERMAP_BUILD_TESTS)
   rivermap_test(state_estimator_test
     SOURCES test/se3_test.cpp test/pose_graph_test.cpp test/sparse_lm_test.cpp test/g2o_io_test.cpp
             test/estimator_factors_test.cpp test/gyro_preintegration_test.cpp
     DEPS rivermap_state_estimator_core PROPERTIES TIMEOUT 60)
+  rivermap_test(state_estimator_module_test
+    SOURCES test/state_estimator_module_test.cpp
+    DEPS rivermap_state_estimator PROPERTIES TIMEOUT 120)
   rivermap_test(sliding_window_test
     SOURCES test/sliding_window_test.cpp
     DEPS rivermap_state_estimator_core PROPERTIES TIMEOUT 120)
@@ -31,4 +38,19 @@ if(RIVERMAP_BUILD_FUZZERS)
   target_link_libraries(g2o_reader_fuzz PRIVATE rivermap_core Eigen3::Eigen)
   target_compile_options(g2o_reader_fuzz PRIVATE ${RIVERMAP_WARNINGS} -g ${_g2o_fuzz_flags})
   target_link_options(g2o_reader_fuzz PRIVATE ${_g2o_fuzz_flags})
+endif()
+
+# Benchmarks: the window update and the side-by-side with Ceres Solver.
+# Ceres (Debian's libceres-dev, tools/setup.sh) is linked into this benchmark
+# only, never into a module; without it the Ceres parts are left out.
+if(RIVERMAP_BUILD_BENCHMARKS)
+  rivermap_benchmark(bench_state_estimator SOURCES test/bench_state_estimator.cpp
+                     DEPS rivermap_state_estimator_core)
+  find_package(Ceres QUIET)
+  if(Ceres_FOUND)
+    target_link_libraries(bench_state_estimator PRIVATE Ceres::ceres)
+    target_compile_definitions(bench_state_estimator PRIVATE RIVERMAP_HAVE_CERES=1)
+  else()
+    message(STATUS "Ceres not found: bench_state_estimator is built without the Ceres comparison")
+  endif()
 endif()

@@ -1,0 +1,265 @@
+// The state_estimator module in the replay scheduler, fed a synthetic flight
+// (exact IMU from the trajectory, VO at 15 Hz, GPS at 2 Hz, altimeter at
+// 20 Hz): it tracks the truth with no start pose, publishes the pose at the
+// camera rate and the propagated pose at the IMU rate, and every bad input
+// (NaN, out of order, VO failure, a 50 m GPS jump, an IMU gap) becomes a
+// health event while the state stays finite and right. No allocation per
+// message after configure.
+#include "modules/state_estimator/state_estimator.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "modules/state_estimator/se3.hpp"
+#include "platform/runtime/replay_scheduler.hpp"
+#include "tests/support/alloc_counter.hpp"
+
+namespace rivermap::modules {
+namespace {
+
+namespace se = state_estimator;
+
+constexpr TimeNs kT0 = 1'000'000'000;
+constexpr TimeNs kImuPeriodNs = 10'000'000;     // 100 Hz
+constexpr TimeNs kVoPeriodNs = 66'666'667;      // 15 Hz
+constexpr TimeNs kGpsPeriodNs = 500'000'000;    // 2 Hz
+constexpr TimeNs kAltPeriodNs = 50'000'000;     // 20 Hz
+constexpr TimeNs kLatencyNs = 30'000'000;       // VO published 30 ms after the pair
+constexpr double kGravity = 9.80665;
+constexpr double kLat0Deg = 40.4433, kLon0Deg = -79.9436, kAlt0M = 220.0;
+constexpr double kEarthRadiusM = 6378137.0;
+constexpr double kDeg = 3.14159265358979323846 / 180.0;
+constexpr double kVoSigmaM = 0.02, kVoSigmaRad = 0.002;
+
+// Truth: 3 m/s along a gentle S, yaw along the course, small roll/pitch.
+se::Se3 truth(TimeNs t_ns) {
+  const double t = static_cast<double>(t_ns - kT0) * 1e-9;
+  const double yaw = 0.8 + 0.15 * std::sin(0.25 * t);
+  const double roll = 0.03 * std::sin(0.6 * t);
+  const double pitch = 0.02 * std::cos(0.4 * t);
+  se::Se3 x;
+  x.q = Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()) * Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitY()) *
+        Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitX());
+  x.t_m = Eigen::Vector3d(50.0 + 2.0 * t, -20.0 + 2.2 * t + 3.0 * std::sin(0.2 * t), 4.0 + 0.3 * std::sin(0.3 * t));
+  return x;
+}
+
+class StateEstimatorModule : public ::testing::Test {
+ protected:
+  void SetUp() override { configure(""); }
+  void configure(const std::string& yaml) {
+    Result<config::Config> c = config::Config::load_string(yaml, "test.yaml");
+    ASSERT_TRUE(c.is_ok());
+    cfg_ = *c;
+    scheduler_ = std::make_unique<runtime::ReplayScheduler>(cfg_);
+    module_ = std::make_unique<StateEstimator>();
+    scheduler_->add_module(*module_);
+    const Status st = scheduler_->configure();
+    ASSERT_TRUE(st.is_ok()) << st.to_string();
+  }
+
+  void imu(TimeNs t) {
+    const double dt = 1e-3;
+    const auto dt_ns = static_cast<TimeNs>(dt * 1e9);
+    const se::Se3 a = truth(t);
+    const se::Se3 b = truth(t + dt_ns);
+    const Eigen::Vector3d w = se::so3_log(a.q.conjugate() * b.q) / dt;
+    // Specific force f = R^T (a - g), a by central differences.
+    const Eigen::Vector3d acc = (truth(t + dt_ns).t_m - 2.0 * a.t_m + truth(t - dt_ns).t_m) / (dt * dt);
+    const Eigen::Vector3d f = a.q.conjugate() * (acc - Eigen::Vector3d(0, 0, -kGravity));
+    imu_.timestamp_sample(static_cast<std::uint64_t>(t));
+    imu_.angular_velocity_rad_s({w.x(), w.y(), w.z()});
+    imu_.linear_acceleration_m_s2({f.x(), f.y(), f.z()});
+    ASSERT_TRUE(scheduler_->inject(msgs::TopicId::imu, &imu_, t + 1'000'000).is_ok());
+  }
+  void vo(TimeNs prev, TimeNs t, msg::VoStatus status = msg::VO_STATUS_OK) {
+    const se::Se3 rel = truth(prev).inverse() * truth(t);
+    vo_.timestamp_sample(static_cast<std::uint64_t>(t));
+    vo_.timestamp_sample_prev_ns(static_cast<std::uint64_t>(prev));
+    vo_.status(status);
+    vo_.translation_m({rel.t_m.x(), rel.t_m.y(), rel.t_m.z()});
+    vo_.rotation_q({rel.q.w(), rel.q.x(), rel.q.y(), rel.q.z()});
+    vo_.covariance().fill(0.0);
+    for (int i = 0; i < 6; ++i) {
+      const double s = i < 3 ? kVoSigmaM : kVoSigmaRad;
+      vo_.covariance()[static_cast<std::size_t>(i * 7)] = s * s;
+    }
+    ASSERT_TRUE(scheduler_->inject(msgs::TopicId::visual_odometry, &vo_, t + kLatencyNs).is_ok());
+  }
+  void gps(TimeNs t, const Eigen::Vector3d& offset = Eigen::Vector3d::Zero()) {
+    const Eigen::Vector3d e = truth(t).t_m + offset;
+    gps_.timestamp_sample(static_cast<std::uint64_t>(t));
+    gps_.fix_type(msg::GPS_FIX_3D);
+    gps_.latitude_deg(kLat0Deg + e.y() / kEarthRadiusM / kDeg);
+    gps_.longitude_deg(kLon0Deg + e.x() / (kEarthRadiusM * std::cos(kLat0Deg * kDeg)) / kDeg);
+    gps_.altitude_m(kAlt0M + e.z());
+    const double var = 2.5 * 2.5;
+    gps_.position_covariance_m2({var, 0, 0, 0, var, 0, 0, 0, var});
+    ASSERT_TRUE(scheduler_->inject(msgs::TopicId::gps, &gps_, t + 2'000'000).is_ok());
+  }
+  void altimeter(TimeNs t) {
+    alt_.timestamp_sample(static_cast<std::uint64_t>(t));
+    alt_.height_above_water_m(static_cast<float>(truth(t).t_m.z()));
+    alt_.variance_m2(0.01f);
+    ASSERT_TRUE(scheduler_->inject(msgs::TopicId::altimeter, &alt_, t + 1'000'000).is_ok());
+  }
+
+  // Runs the flight from `from` to `to` (IMU, VO, GPS, altimeter in time
+  // order, VO delivered with its latency). hook(t_vo) may replace a VO.
+  template <typename Hook>
+  void fly(TimeNs from, TimeNs to, Hook&& hook) {
+    TimeNs next_vo = from + kVoPeriodNs;
+    for (TimeNs t = from; t <= to; t += kImuPeriodNs) {
+      if ((t - kT0) % kGpsPeriodNs == 0) gps(t, t == jump_at_ ? jump_ : Eigen::Vector3d::Zero());
+      if ((t - kT0) % kAltPeriodNs == 0) altimeter(t);
+      imu(t);
+      // The VO of a pair arrives kLatencyNs after it.
+      while (next_vo + kLatencyNs <= t) {
+        if (!hook(next_vo)) vo(last_vo_, next_vo);
+        last_vo_ = next_vo;
+        next_vo += kVoPeriodNs;
+      }
+    }
+  }
+  void fly(TimeNs from, TimeNs to) {
+    fly(from, to, [](TimeNs) { return false; });
+  }
+
+  double position_error() const {
+    const msg::PoseEstimate& p = module_->last_pose();
+    const Eigen::Vector3d est(p.position_m()[0], p.position_m()[1], p.position_m()[2]);
+    return (est - truth(static_cast<TimeNs>(p.timestamp_sample())).t_m).norm();
+  }
+  double rotation_error() const {
+    const msg::PoseEstimate& p = module_->last_pose();
+    const Eigen::Quaterniond q(p.orientation_q()[0], p.orientation_q()[1], p.orientation_q()[2], p.orientation_q()[3]);
+    return se::so3_log(truth(static_cast<TimeNs>(p.timestamp_sample())).q.conjugate() * q).norm();
+  }
+  const runtime::HealthState& health() const { return scheduler_->health(0); }
+
+  config::Config cfg_ = config::Config::empty();
+  std::unique_ptr<runtime::ReplayScheduler> scheduler_;
+  std::unique_ptr<StateEstimator> module_;
+  msg::Imu imu_;
+  msg::VisualOdometry vo_;
+  msg::GpsFix gps_;
+  msg::Altimeter alt_;
+  TimeNs last_vo_ = kT0;
+  TimeNs jump_at_ = -1;  // the fix at this time is moved by jump_
+  Eigen::Vector3d jump_ = Eigen::Vector3d::Zero();
+};
+
+TEST_F(StateEstimatorModule, TracksTheTruthWithoutAStartPoseAtBothRates) {
+  // The first node is at the first VO's reference; no start pose is given.
+  fly(kT0, kT0 + 20 * kNsPerSecond);
+  const auto& c = module_->counters();
+  EXPECT_GE(c.nodes, 290u);
+  EXPECT_EQ(c.vo_ok, c.nodes);
+  EXPECT_GE(c.gyro_edges + 1, c.nodes);
+  EXPECT_GE(c.gps_used, 35u);
+  EXPECT_EQ(c.gps_gated, 0u);
+  EXPECT_GE(c.highrate, 1900u);  // every IMU sample after the first node: 100 Hz
+  EXPECT_LT(position_error(), 0.5);
+  EXPECT_LT(rotation_error(), 0.02);
+  // The covariance is a covariance.
+  const msg::PoseEstimate& p = module_->last_pose();
+  for (int i = 0; i < 6; ++i) EXPECT_GT(p.pose_covariance()[static_cast<std::size_t>(i * 7)], 0.0);
+  EXPECT_EQ(p.source(), msg::POSE_SOURCE_ESTIMATOR);
+  std::printf("after 20 s: position error %.3f m, rotation error %.4f rad, %llu nodes, %llu fixes used\n",
+              position_error(), rotation_error(), static_cast<unsigned long long>(c.nodes),
+              static_cast<unsigned long long>(c.gps_used));
+}
+
+TEST_F(StateEstimatorModule, VoFailureIsFlaggedAndTheImuCarriesOn) {
+  fly(kT0, kT0 + 10 * kNsPerSecond);
+  const double before = position_error();
+  const TimeNs fail_from = last_vo_;
+  // A second of failed VO (the stereo_vo module keeps its reference).
+  fly(kT0 + 10 * kNsPerSecond + kImuPeriodNs, kT0 + 11 * kNsPerSecond, [&](TimeNs t) {
+    vo(fail_from, t, msg::VO_STATUS_FAILED_FEW_FEATURES);
+    return true;
+  });
+  EXPECT_EQ(health().fault_code, StateEstimator::kFaultVoFailed);
+  EXPECT_GE(module_->counters().vo_failed, 13u);
+  EXPECT_LT(rotation_error(), 0.03);
+  // VO back, its first message spanning the failed frames from the kept reference.
+  bool first = true;
+  fly(kT0 + 11 * kNsPerSecond + kImuPeriodNs, kT0 + 15 * kNsPerSecond, [&](TimeNs t) {
+    if (!first) return false;
+    first = false;
+    vo(fail_from, t);
+    return true;
+  });
+  EXPECT_GE(module_->counters().vo_bridged, 1u);
+  EXPECT_LT(position_error(), before + 1.0);
+}
+
+TEST_F(StateEstimatorModule, AFiftyMetreGpsJumpIsRejectedAndReported) {
+  jump_at_ = kT0 + 15 * kNsPerSecond + kGpsPeriodNs;
+  jump_ = Eigen::Vector3d(50.0, 0.0, 0.0);
+  fly(kT0, kT0 + 15 * kNsPerSecond + kGpsPeriodNs + 100'000'000);
+  EXPECT_EQ(module_->counters().gps_gated, 1u);
+  EXPECT_EQ(health().fault_code, StateEstimator::kFaultGpsRejected);
+  EXPECT_LT(position_error(), 1.0);
+  fly(kT0 + 15 * kNsPerSecond + kGpsPeriodNs + 110'000'000, kT0 + 20 * kNsPerSecond);
+  EXPECT_EQ(module_->counters().gps_gated, 1u);  // the honest fixes after it are taken
+  EXPECT_LT(position_error(), 1.0);
+}
+
+TEST_F(StateEstimatorModule, NanAndOutOfOrderInputsAreDroppedWithAHealthEvent) {
+  fly(kT0, kT0 + 5 * kNsPerSecond);
+  const TimeNs t = kT0 + 5 * kNsPerSecond + 5'000'000;
+  imu_.timestamp_sample(static_cast<std::uint64_t>(t));
+  imu_.angular_velocity_rad_s({NAN, 0.0, 0.0});
+  ASSERT_TRUE(scheduler_->inject(msgs::TopicId::imu, &imu_, t).is_ok());
+  EXPECT_EQ(module_->counters().imu_bad, 1u);
+  EXPECT_EQ(health().fault_code, StateEstimator::kFaultBadInput);
+  // An IMU sample from the past.
+  imu_.timestamp_sample(static_cast<std::uint64_t>(kT0));
+  imu_.angular_velocity_rad_s({0.0, 0.0, 0.0});
+  ASSERT_TRUE(scheduler_->inject(msgs::TopicId::imu, &imu_, t + 1).is_ok());
+  EXPECT_EQ(module_->counters().imu_out_of_order, 1u);
+  EXPECT_EQ(health().fault_code, StateEstimator::kFaultTime);
+  // A VO message with Inf, and one older than the newest node.
+  vo_.translation_m({INFINITY, 0.0, 0.0});
+  ASSERT_TRUE(scheduler_->inject(msgs::TopicId::visual_odometry, &vo_, t + 2).is_ok());
+  vo_.translation_m({0.0, 0.0, 0.0});
+  vo_.timestamp_sample(static_cast<std::uint64_t>(kT0 + kVoPeriodNs));
+  vo_.timestamp_sample_prev_ns(static_cast<std::uint64_t>(kT0));
+  ASSERT_TRUE(scheduler_->inject(msgs::TopicId::visual_odometry, &vo_, t + 3).is_ok());
+  EXPECT_EQ(module_->counters().vo_dropped, 2u);
+  // A NaN fix.
+  gps_.latitude_deg(NAN);
+  ASSERT_TRUE(scheduler_->inject(msgs::TopicId::gps, &gps_, t + 4).is_ok());
+  EXPECT_EQ(module_->counters().gps_bad, 1u);
+  // An IMU gap of 0.3 s: that node has no gyro edge, the rest carry on.
+  const std::uint64_t gaps = module_->counters().imu_gaps;
+  fly(kT0 + 5 * kNsPerSecond + 300'000'000, kT0 + 8 * kNsPerSecond);
+  EXPECT_GE(module_->counters().imu_gaps, gaps + 1);
+  EXPECT_TRUE(std::isfinite(position_error()));
+  EXPECT_LT(position_error(), 1.0);
+  EXPECT_LT(rotation_error(), 0.03);
+}
+
+TEST_F(StateEstimatorModule, SteadyStateDoesNotAllocateAndStaysInBudget) {
+  std::printf("state_estimator configure: %llu bytes of budget %llu\n",
+              static_cast<unsigned long long>(health().memory_used_bytes),
+              static_cast<unsigned long long>(health().memory_budget_bytes));
+  EXPECT_LE(health().memory_used_bytes, health().memory_budget_bytes);
+  fly(kT0, kT0 + 3 * kNsPerSecond);
+  std::uint64_t allocations = 0;
+  {
+    test::AllocationScope scope;
+    fly(kT0 + 3 * kNsPerSecond + kImuPeriodNs, kT0 + 6 * kNsPerSecond);
+    allocations = scope.allocations();
+  }
+  EXPECT_EQ(allocations, 0u);
+  EXPECT_GE(module_->counters().nodes, 80u);
+}
+
+}  // namespace
+}  // namespace rivermap::modules
