@@ -15,8 +15,8 @@ PACKAGES=(
   libgpiod-dev libv4l-dev libaravis-dev libusb-1.0-0-dev aravis-tools
   # config format (see README: yaml-cpp), MCAP chunk compression
   libyaml-cpp-dev libzstd-dev liblz4-dev
-  # tests and benchmarks
-  libgtest-dev libgmock-dev googletest libbenchmark-dev
+  # tests and benchmarks (Ceres: only the state-estimator benchmark's side-by-side, see README)
+  libgtest-dev libgmock-dev googletest libbenchmark-dev libceres-dev
   # fuzzing and sanitizers at full strength (libFuzzer runtime)
   clang libclang-rt-14-dev
   # the socket-confinement test reads sockets with ss as a second witness

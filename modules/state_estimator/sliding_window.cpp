@@ -168,7 +168,12 @@ Status SlidingWindow::configure(const SlidingWindowConfig& c) {
   return Status::ok();
 }
 
+void SlidingWindow::set_start_orientation(const Eigen::Quaterniond& q) {
+  if (finite_q(q) && q.norm() > 0.0) start_orientation_ = q.normalized();
+}
+
 void SlidingWindow::reset() {
+  start_orientation_ = config_.start_orientation.normalized();
   head_ = 0;
   count_ = 0;
   anchored_ = false;
@@ -410,7 +415,7 @@ Result<WindowUpdateReport> SlidingWindow::add_node(const NodeInput& in) {
   fresh.input = in;
   if (count_ == 0) {
     Se3 start;
-    start.q = config_.start_orientation.normalized();
+    start.q = start_orientation_;
     fresh.pose = se3_to_params(start);
     fresh.bias.setZero();
     prior_ = PosePriorMeasurement{};

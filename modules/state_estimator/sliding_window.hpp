@@ -130,6 +130,10 @@ class SlidingWindow {
   Status configure(const SlidingWindowConfig& config);
   // Empties the window (keeps the allocations).
   void reset();
+  // The orientation (world <- body) the next first node starts from and its
+  // prior is centred on (e.g. roll and pitch from the inclinometer); reset()
+  // returns to the config's.
+  void set_start_orientation(const Eigen::Quaterniond& q_world_body);
 
   // Adds node k and solves. Errors (state unchanged): not configured, t_ns
   // not after the newest node's, a non-finite active measurement.
@@ -171,6 +175,7 @@ class SlidingWindow {
   int count_ = 0;
   bool anchored_ = false;
   PosePriorMeasurement prior_;
+  Eigen::Quaterniond start_orientation_ = Eigen::Quaterniond::Identity();
   Matrix6d newest_cov_ = Matrix6d::Identity();
   std::vector<std::unique_ptr<Level>> levels_;  // levels_[n - 1]: n nodes
 };

@@ -167,6 +167,7 @@ Result<FactorId> Problem::add_factor(std::unique_ptr<Factor> factor, std::span<c
   for (int i = 0; i < m; ++i) {
     for (int j = 0; j < m; ++j) f.sqrt_information[static_cast<std::size_t>(i * m + j)] = u(i, j);
   }
+  f.identity_information = u.isIdentity(0.0);  // whitened factors: skip the product
   f.factor = std::move(factor);
   f.residual_dim = m;
   f.variable_count = static_cast<int>(variables.size());
@@ -199,7 +200,7 @@ bool Problem::factor_chi2(const FactorEntry& f, const double* x, double* residua
   if (!f.factor->evaluate(params.data(), residual, no_jac.data())) return false;
   const int m = f.residual_dim;
   for (int i = 0; i < m; ++i) whitened[i] = residual[i];
-  whiten_rows(f.sqrt_information.data(), m, whitened, 1);
+  if (!f.identity_information) whiten_rows(f.sqrt_information.data(), m, whitened, 1);
   s = 0.0;
   for (int i = 0; i < m; ++i) s += whitened[i] * whitened[i];
   return std::isfinite(s);
@@ -273,6 +274,7 @@ struct SparseLm::Impl {
   int factorize_this_solve = 0;
   int analyze_total = 0;
   int factorize_total = 0;
+  double factor_nonzeros = 0.0;  // nnz(L) from the analysis
   StopReason reason = StopReason::kNotStarted;
   bool done = false;
 
@@ -332,7 +334,7 @@ bool SparseLm::Impl::linearize() {
     double* rw = res_w.data() + factor_res_offset[fi];
     for (int i = 0; i < m; ++i) rw[i] = r[static_cast<std::size_t>(i)];
     const double* sqrt_info = f.sqrt_information.data();
-    whiten_rows(sqrt_info, m, rw, 1);
+    if (!f.identity_information) whiten_rows(sqrt_info, m, rw, 1);
     double s = 0.0;
     for (int i = 0; i < m; ++i) s += rw[i] * rw[i];
     if (!std::isfinite(s)) return false;
@@ -344,7 +346,7 @@ bool SparseLm::Impl::linearize() {
       const auto ks = static_cast<std::size_t>(k);
       if (jacs[ks] == nullptr) continue;
       const int dk = p.variables_[static_cast<std::size_t>(f.variables[ks])].tangent;
-      whiten_rows(sqrt_info, m, jacs[ks], dk);
+      if (!f.identity_information) whiten_rows(sqrt_info, m, jacs[ks], dk);
       const int off = var_block_offset[static_cast<std::size_t>(f.variables[ks])];
       for (int c = 0; c < dk; ++c) {
         double acc = 0.0;
@@ -526,7 +528,10 @@ Status SparseLm::prepare(Problem& problem, const LmOptions& options) {
   std::vector<int> block_perm(nb);  // position -> free index
   for (std::size_t fb = 0; fb < nb; ++fb) block_perm[fb] = static_cast<int>(fb);
   if (nb > 1) {
-    cholmod_sparse* g = cholmod_allocate_sparse(nb, nb, block_nnz, 1, 1, 0, CHOLMOD_PATTERN, &s.common);
+    // stype = 1 (symmetric, upper part used): cholmod_amd then orders the
+    // graph itself; an unsymmetric matrix would be ordered as G G^T (the
+    // squared graph, with far more fill).
+    cholmod_sparse* g = cholmod_allocate_sparse(nb, nb, block_nnz, 1, 1, 1, CHOLMOD_PATTERN, &s.common);
     if (g == nullptr) return Status(ErrorCode::kInternal, "cholmod_allocate_sparse failed");
     auto* gp = static_cast<int*>(g->p);
     auto* gi = static_cast<int*>(g->i);
@@ -680,6 +685,7 @@ Status SparseLm::prepare(Problem& problem, const LmOptions& options) {
   ++s.analyze_this_solve;
   ++s.analyze_total;
   if (s.l == nullptr) return Status(ErrorCode::kInternal, "cholmod_analyze failed");
+  s.factor_nonzeros = s.common.lnz;
   s.b = cholmod_allocate_dense(static_cast<std::size_t>(s.n), 1, static_cast<std::size_t>(s.n), CHOLMOD_REAL,
                                &s.common);
   if (s.b == nullptr) return Status(ErrorCode::kInternal, "cholmod_allocate_dense failed");
@@ -867,6 +873,7 @@ LmReport SparseLm::finish() const {
   r.final_lambda = s.lambda;
   r.analyze_calls = s.analyze_this_solve;
   r.factorize_calls = s.factorize_this_solve;
+  r.factor_nonzeros = s.factor_nonzeros;
   r.robust_weights = s.weights;
   r.factor_chi2 = s.chi2;
   return r;

@@ -191,6 +191,7 @@ class Problem {
     int variable_count = 0;
     std::array<VariableId, kMaxFactorVariables> variables{};
     std::vector<double> sqrt_information;  // L, row-major m x m, Omega = L^T L
+    bool identity_information = false;     // L == I (factors that whiten themselves)
     RobustLoss loss;
   };
   // s = |L r|^2 with the parameters taken from `x` (the ambient storage).
@@ -249,6 +250,7 @@ struct LmReport {
   double final_lambda = 0.0;
   int analyze_calls = 0;       // cholmod_analyze calls of this solve (1 unless there are no free variables)
   int factorize_calls = 0;     // numeric factorizations (1 warm-up + one per iteration)
+  double factor_nonzeros = 0;  // nnz(L) of the Cholesky factor (the ordering's fill)
   std::vector<double> robust_weights;  // per factor, rho'(s) at the final x (1 without a loss)
   std::vector<double> factor_chi2;     // per factor, s = r^T Omega r at the final x
 };

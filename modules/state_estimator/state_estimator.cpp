@@ -19,7 +19,8 @@ constexpr std::size_t kAltimeterDepth = 8;
 constexpr double kNsPerS = 1e9;
 constexpr double kGravity_m_s2 = 9.80665;
 constexpr double kEarthRadius_m = 6378137.0;  // equirectangular about the origin
-constexpr double kDegToRad = 3.14159265358979323846 / 180.0;
+constexpr double kPi = 3.14159265358979323846;
+constexpr double kDegToRad = kPi / 180.0;
 constexpr double kMinQuatNorm = 0.5;
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
@@ -344,6 +345,16 @@ void StateEstimator::on_vo(const msg::VisualOdometry& m) {
   }
   attach_gps(t, in);
   attach_altimeter(t, in);
+  if (window_.size() == 0) {
+    // Start level in FRD (body z down, heading east: yaw is left to GPS),
+    // tilted onto the measured gravity direction when there is one.
+    const Eigen::Quaterniond level(Eigen::AngleAxisd(kPi, Eigen::Vector3d::UnitX()));
+    Eigen::Quaterniond start = level;
+    if (in.gravity.active) {
+      start = level * Eigen::Quaterniond::FromTwoVectors(in.gravity.gravity_direction_body(), Eigen::Vector3d::UnitZ());
+    }
+    window_.set_start_orientation(start);
+  }
 
   Result<se::WindowUpdateReport> r = window_.add_node(in);
   if (!r) {

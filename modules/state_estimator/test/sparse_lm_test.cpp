@@ -508,6 +508,33 @@ TEST(SparseLm, RestartReusesTheAnalysisAndDoesNotAllocate) {
   EXPECT_NE(st.message().find("structure"), std::string::npos) << st.message();
 }
 
+// A star (a hub tied to every leaf): eliminating the leaves first keeps L
+// as sparse as H; an ordering of the squared graph (every leaf linked to
+// every other through the hub) would make it dense.
+TEST(SparseLm, TheBlockOrderingKeepsAStarSparse) {
+  constexpr int kLeaves = 50;
+  constexpr int kDim = 3;
+  Problem p;
+  auto m = std::make_shared<EuclideanManifold>(kDim);
+  const double zero[kDim] = {0.0, 0.0, 0.0};
+  const VariableId hub = *p.add_variable(zero, m);
+  const VariableId vh[1] = {hub};
+  (void)*p.add_factor(std::make_unique<PriorFactor>(Eigen::Vector3d(1, 2, 3)), vh, Eigen::Matrix3d::Identity());
+  for (int i = 0; i < kLeaves; ++i) {
+    const VariableId leaf = *p.add_variable(zero, m);
+    const VariableId v[2] = {hub, leaf};
+    (void)*p.add_factor(std::make_unique<DifferenceFactor>(Eigen::Vector3d(i, 0, 0)), v, Eigen::Matrix3d::Identity());
+  }
+  SparseLm lm;
+  auto r = lm.solve(p, LmOptions{});
+  ASSERT_TRUE(r.is_ok());
+  // Leaves first: each leaf column holds its 3x3 lower triangle (6) and its
+  // 3x3 block to the hub (9); the hub's own triangle last (6).
+  const double sparse_nnz = kLeaves * (6.0 + 9.0) + 6.0;
+  EXPECT_LE(r->factor_nonzeros, sparse_nnz) << "the ordering filled L";
+  EXPECT_NEAR(p.value(kLeaves)[0], 1.0 + (kLeaves - 1), 1e-9);
+}
+
 TEST(SparseLm, SimplicialAndSupernodalAgree) {
   test::SyntheticOptions so;
   so.meas_sigma_m = 0.05;

@@ -32,7 +32,8 @@ constexpr TimeNs kLatencyNs = 30'000'000;       // VO published 30 ms after the 
 constexpr double kGravity = 9.80665;
 constexpr double kLat0Deg = 40.4433, kLon0Deg = -79.9436, kAlt0M = 220.0;
 constexpr double kEarthRadiusM = 6378137.0;
-constexpr double kDeg = 3.14159265358979323846 / 180.0;
+constexpr double kPi = 3.14159265358979323846;
+constexpr double kDeg = kPi / 180.0;
 constexpr double kVoSigmaM = 0.02, kVoSigmaRad = 0.002;
 
 // Truth: 3 m/s along a gentle S, yaw along the course, small roll/pitch.
@@ -42,8 +43,10 @@ se::Se3 truth(TimeNs t_ns) {
   const double roll = 0.03 * std::sin(0.6 * t);
   const double pitch = 0.02 * std::cos(0.4 * t);
   se::Se3 x;
+  // world (ENU) <- body (FRD): heading, pitch, roll of a level FLU frame,
+  // then the FLU <- FRD flip (body z down).
   x.q = Eigen::AngleAxisd(yaw, Eigen::Vector3d::UnitZ()) * Eigen::AngleAxisd(pitch, Eigen::Vector3d::UnitY()) *
-        Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitX());
+        Eigen::AngleAxisd(roll, Eigen::Vector3d::UnitX()) * Eigen::AngleAxisd(kPi, Eigen::Vector3d::UnitX());
   x.t_m = Eigen::Vector3d(50.0 + 2.0 * t, -20.0 + 2.2 * t + 3.0 * std::sin(0.2 * t), 4.0 + 0.3 * std::sin(0.3 * t));
   return x;
 }
@@ -68,7 +71,8 @@ class StateEstimatorModule : public ::testing::Test {
     const se::Se3 a = truth(t);
     const se::Se3 b = truth(t + dt_ns);
     const Eigen::Vector3d w = se::so3_log(a.q.conjugate() * b.q) / dt;
-    // Specific force f = R^T (a - g), a by central differences.
+    // Specific force f = R^T (a - g), a by central differences (at rest,
+    // level: (0, 0, -9.81) in FRD).
     const Eigen::Vector3d acc = (truth(t + dt_ns).t_m - 2.0 * a.t_m + truth(t - dt_ns).t_m) / (dt * dt);
     const Eigen::Vector3d f = a.q.conjugate() * (acc - Eigen::Vector3d(0, 0, -kGravity));
     imu_.timestamp_sample(static_cast<std::uint64_t>(t));
