@@ -26,6 +26,13 @@ if(RIVERMAP_BUILD_TESTS)
   rivermap_test(sliding_window_test
     SOURCES test/sliding_window_test.cpp
     DEPS rivermap_state_estimator_core PROPERTIES TIMEOUT 120)
+  # The EuRoC V1_01 excerpt through stereo_vo + state_estimator: the gravity
+  # initialization and the stationary drift against the ground truth (skips
+  # when ../shared/data/euroc_v101_micro is absent).
+  rivermap_test(state_estimator_euroc_test SOURCES test/euroc_estimator_test.cpp
+    DEPS rivermap_state_estimator rivermap_stereo_vo rivermap_import rivermap_record PROPERTIES TIMEOUT 300 HEAVY)
+  target_compile_definitions(state_estimator_euroc_test PRIVATE
+    RIVERMAP_EUROC_EXCERPT_DEFAULT="${PROJECT_SOURCE_DIR}/../shared/data/euroc_v101_micro")
 endif()
 
 # libFuzzer target: arbitrary bytes through the g2o reader (and, when they

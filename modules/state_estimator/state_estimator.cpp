@@ -22,6 +22,7 @@ constexpr double kEarthRadius_m = 6378137.0;  // equirectangular about the origi
 constexpr double kPi = 3.14159265358979323846;
 constexpr double kDegToRad = kPi / 180.0;
 constexpr double kMinQuatNorm = 0.5;
+constexpr double kStartAccelWindowS = 0.2;  // [s] accelerometer mean for the first node's attitude
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
 bool finite(const double* v, std::size_t n) {
@@ -325,16 +326,28 @@ void StateEstimator::on_vo(const msg::VisualOdometry& m) {
   }
   if (use_imu_) {
     // The gyro edge from the newest node, and the inclinometer from the mean
-    // specific force of the interval (at the first node: the newest sample),
+    // specific force of the interval (at the first node: of the last 0.2 s),
     // when it is about g (unaccelerated).
     Eigen::Vector3d mean_accel = Eigen::Vector3d::Zero();
     bool have_accel = false;
     if (window_.size() > 0) {
       have_accel = integrate_imu(window_.newest_time_ns(), t, mean_accel);
       if (have_accel && preint_.fill_measurement(in.gyro)) ++counters_.gyro_edges;
-    } else if (imu_count_ > 0) {
-      mean_accel = imu_at(imu_count_ - 1).accel;
-      have_accel = true;
+    } else {
+      // First node: the mean over the samples of the last start window
+      // (one sample alone carries the accelerometer's noise).
+      int n = 0;
+      for (std::size_t i = imu_count_; i-- > 0;) {
+        const ImuSample& smp = imu_at(i);
+        if (smp.t_ns > t) continue;
+        if (seconds(t - smp.t_ns) > kStartAccelWindowS) break;
+        mean_accel += smp.accel;
+        ++n;
+      }
+      if (n > 0) {
+        mean_accel /= n;
+        have_accel = true;
+      }
     }
     if (have_accel && std::abs(mean_accel.norm() - kGravity_m_s2) <= accel_tolerance_m_s2_ &&
         in.gravity.set_from_specific_force(mean_accel)) {
