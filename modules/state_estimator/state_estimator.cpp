@@ -162,10 +162,10 @@ void StateEstimator::on_gps(const msg::GpsFix& m) {
 
 void StateEstimator::on_altimeter(const msg::Altimeter& m) {
   ++counters_.altimeter;
-  if (!std::isfinite(m.height_above_water_m())) return;  // no echo
-  if (!(m.height_above_water_m() >= 0.0f)) {
+  if (std::isnan(m.height_above_water_m())) return;  // NaN = no echo (altimeter.idl)
+  if (!std::isfinite(m.height_above_water_m()) || !(m.height_above_water_m() >= 0.0f)) {
     ++counters_.altimeter_bad;
-    fault(runtime::Severity::kWarning, kFaultBadInput, "altimeter height negative: dropped");
+    fault(runtime::Severity::kWarning, kFaultBadInput, "altimeter height infinite or negative: dropped");
     return;
   }
   const auto t = static_cast<std::int64_t>(m.timestamp_sample());

@@ -42,7 +42,8 @@
 // thread kEstimation.
 //
 // Faults (report_fault; the window carries on, each bad input is dropped):
-//   kFaultBadInput     warning  NaN / Inf in an IMU sample, a fix, a VO message, an echo
+//   kFaultBadInput     warning  NaN / Inf in an IMU sample, a fix or a VO message; an infinite
+//                               or negative echo (NaN is "no echo", not a fault)
 //   kFaultTime         warning  a message older than the newest one of its stream (out of
 //                               order), or an IMU gap over max_imu_gap_s (no gyro edge)
 //   kFaultVoFailed     warning  VO not OK for this node: IMU / GPS carry on (cleared on OK)

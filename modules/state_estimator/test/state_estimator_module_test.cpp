@@ -240,6 +240,15 @@ TEST_F(StateEstimatorModule, NanAndOutOfOrderInputsAreDroppedWithAHealthEvent) {
   gps_.latitude_deg(NAN);
   ASSERT_TRUE(scheduler_->inject(msgs::TopicId::gps, &gps_, t + 4).is_ok());
   EXPECT_EQ(module_->counters().gps_bad, 1u);
+  // An infinite echo is a fault; NaN is "no echo" (altimeter.idl), not one.
+  alt_.timestamp_sample(static_cast<std::uint64_t>(t));
+  alt_.height_above_water_m(INFINITY);
+  ASSERT_TRUE(scheduler_->inject(msgs::TopicId::altimeter, &alt_, t + 5).is_ok());
+  EXPECT_EQ(module_->counters().altimeter_bad, 1u);
+  alt_.timestamp_sample(static_cast<std::uint64_t>(t + 1));
+  alt_.height_above_water_m(NAN);
+  ASSERT_TRUE(scheduler_->inject(msgs::TopicId::altimeter, &alt_, t + 6).is_ok());
+  EXPECT_EQ(module_->counters().altimeter_bad, 1u);
   // An IMU gap of 0.3 s: that node has no gyro edge, the rest carry on.
   const std::uint64_t gaps = module_->counters().imu_gaps;
   fly(kT0 + 5 * kNsPerSecond + 300'000'000, kT0 + 8 * kNsPerSecond);
