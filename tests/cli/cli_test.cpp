@@ -107,6 +107,37 @@ TEST(Cli, BadConfigNamesTheKeyAndExitsWithAConfigError) {
   EXPECT_EQ(m.code, rivermap::cli::kExitInput) << m.out;
 }
 
+TEST(Cli, GraphModulesRunsOnlyTheListedModules) {
+  // Only the watchdog: the summary lists it alone, and no module's outputs but its health.
+  write_file(tmpdir() + "/graph.yaml", "graph:\n  modules: [sensor_watchdog]\n");
+  const std::string dir = tmpdir() + "/graph";
+  const CliRun r = rivermap("run " + kMission + " --config '" + tmpdir() + "/graph.yaml' --out '" + dir + "' --no-dds");
+  ASSERT_EQ(r.code, 0) << r.out;
+  std::ifstream f(dir + "/summary.json");
+  const std::string summary((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+  EXPECT_NE(summary.find("\"name\": \"sensor_watchdog\""), std::string::npos) << summary;
+  for (const char* absent : {"laser_registration", "velocity_limits", "river_segmentation", "stereo_vo",
+                             "state_estimator", "rt/estimation/pose", "rt/perception/registered_cloud"}) {
+    EXPECT_EQ(summary.find(absent), std::string::npos) << absent << "\n" << summary;
+  }
+  // An unknown name is a config error naming it (and the modules there are).
+  write_file(tmpdir() + "/graph_bad.yaml", "graph:\n  modules: [stereo_vo, warp_drive]\n");
+  const CliRun u = rivermap("run " + kMission + " --config '" + tmpdir() + "/graph_bad.yaml' --out '" + dir +
+                            "_bad' --no-dds");
+  EXPECT_EQ(u.code, rivermap::cli::kExitConfig) << u.out;
+  EXPECT_NE(u.out.find("warp_drive"), std::string::npos) << u.out;
+  EXPECT_NE(u.out.find("state_estimator"), std::string::npos) << u.out;
+  // So are an empty list, a name given twice and an unknown key of the section.
+  for (const char* yaml : {"graph:\n  modules: []\n", "graph:\n  modules: [stereo_vo, stereo_vo]\n",
+                           "graph:\n  modulez: [stereo_vo]\n"}) {
+    write_file(tmpdir() + "/graph_bad.yaml", yaml);
+    const CliRun e = rivermap("run " + kMission + " --config '" + tmpdir() + "/graph_bad.yaml' --out '" + dir +
+                              "_bad' --no-dds");
+    EXPECT_EQ(e.code, rivermap::cli::kExitConfig) << yaml << e.out;
+    EXPECT_NE(e.out.find("graph.modul"), std::string::npos) << yaml << e.out;
+  }
+}
+
 TEST(Cli, UsageErrors) {
   EXPECT_EQ(rivermap("").code, rivermap::cli::kExitUsage);
   EXPECT_EQ(rivermap("fly-to-the-moon").code, rivermap::cli::kExitUsage);

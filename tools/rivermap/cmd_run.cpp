@@ -8,6 +8,7 @@
 #include <memory>
 #include <mutex>
 #include <algorithm>
+#include <span>
 #include <string>
 #include <vector>
 
@@ -33,7 +34,10 @@ identical on every run of the same input and config.
 
 options:
   --out DIR        output directory (default ./rivermap-out)
-  --config FILE    YAML config (module sections, `dds`); default: all defaults
+  --config FILE    YAML config (module sections, `dds`, `graph`); default: all
+                   defaults. `graph: {modules: [stereo_vo, state_estimator]}`
+                   runs only the listed modules (in graph order); recorded
+                   topics that no listed module produces are then inputs
   --speed N        pace the deterministic replay at N x real time (default: as
                    fast as possible)
   --realtime       flight mode at 1x: every module on its thread of the static
@@ -82,6 +86,50 @@ class PacedInput final : public runtime::InputSource {
   TimeNs wall_start_ns_ = 0;
 };
 
+
+// The `graph` section: which modules of make_module_graph() to run.
+constexpr std::array<config::ParamSpec, 1> kGraphParams{{
+    {.key = "modules", .type = config::ParamType::kStringList, .unit = "", .default_value = "[]",
+     .description = "module names (ModuleSpec::name) to run, in graph order; absent: every module"},
+}};
+
+// Keeps the modules the `graph` section lists (all when it has no `modules`);
+// an unknown, repeated or empty list is a config error naming it.
+Status select_modules(const config::Config& cfg, std::vector<std::unique_ptr<runtime::Module>>& graph) {
+  Result<config::Section> s = cfg.section("graph", kGraphParams);
+  if (!s) return s.status();
+  if (!s->is_set("modules")) return Status::ok();
+  const std::span<const std::string> names = s->get_strings("modules");
+  std::string known;
+  for (const auto& m : graph) {
+    if (!known.empty()) known += ", ";
+    known += m->spec().name;
+  }
+  if (names.empty()) {
+    return Status(ErrorCode::kConfig, cfg.origin() + ": graph.modules is empty; leave it out to run every module (" +
+                                          known + ")");
+  }
+  std::vector<bool> keep(graph.size(), false);
+  for (const std::string& name : names) {
+    std::size_t i = 0;
+    while (i < graph.size() && graph[i]->spec().name != name) ++i;
+    std::string quoted = "'";
+    quoted += name;
+    quoted += "'";
+    if (i == graph.size()) {
+      return Status(ErrorCode::kConfig,
+                    cfg.origin() + ": graph.modules: unknown module " + quoted + " (modules: " + known + ")");
+    }
+    if (keep[i]) return Status(ErrorCode::kConfig, cfg.origin() + ": graph.modules: " + quoted + " is listed twice");
+    keep[i] = true;
+  }
+  std::vector<std::unique_ptr<runtime::Module>> kept;
+  for (std::size_t i = 0; i < graph.size(); ++i) {
+    if (keep[i]) kept.push_back(std::move(graph[i]));
+  }
+  graph = std::move(kept);
+  return Status::ok();
+}
 
 struct RunContext {
   const config::Config& cfg;
@@ -240,6 +288,8 @@ int cmd_run(const std::vector<std::string>& args) {
   Result<config::Config> cfg = config_path.empty() ? Result<config::Config>(config::Config::empty())
                                                    : config::Config::load_file(config_path);
   if (!cfg) return fail("run", cfg.status());
+  std::vector<std::unique_ptr<runtime::Module>> graph = modules::make_module_graph();
+  if (Status st = select_modules(*cfg, graph); !st) return fail("run", st);
 
   if (input_path.empty()) {
     Result<std::string> p = default_mission_path(true);
@@ -263,7 +313,6 @@ int cmd_run(const std::vector<std::string>& args) {
   Result<dds::DdsOptions> dds_opts = dds::options_from_config(*cfg);
   if (!dds_opts) return fail("run", dds_opts.status());
 
-  std::vector<std::unique_ptr<runtime::Module>> graph = modules::make_module_graph();
   if (Status st = make_dirs(out_dir); !st) return fail("run", st);
   RunContext rc{*cfg, input, input_path, out_dir, tty};
   if (realtime) return run_flight(rc, graph, *dds_opts);

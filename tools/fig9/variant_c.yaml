@@ -1,0 +1,8 @@
+# Fig. 9 variant (c): VO + IMU (+ altimeter) + GPS at 0.2 Hz. Only the two modules the figure needs run.
+graph:
+  modules: [stereo_vo, state_estimator]
+state_estimator:
+  use_imu: true
+  use_gps: true
+  use_altimeter: true
+  gps_period_s: 5          # 0.2 Hz (used only with use_gps)
