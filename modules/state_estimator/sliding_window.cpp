@@ -495,6 +495,7 @@ Result<WindowUpdateReport> SlidingWindow::add_node(const NodeInput& in) {
       ++report.vo_downweighted;
     }
   }
+  if (!level.vo.empty() && in.vo.active) report.newest_vo_weight = level.lm.factor_weight(level.vo_id.back());
   for (std::size_t i = 0; i < level.gps.size(); ++i) {
     if (level.gps[i]->measurement().active && level.lm.factor_weight(level.gps_id[i]) < config_.rejected_weight) {
       ++report.gps_downweighted;

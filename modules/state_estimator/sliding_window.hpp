@@ -115,6 +115,7 @@ struct WindowUpdateReport {
   bool vo_predicted = false;        // no VO: the edge is the constant-velocity prediction
   bool gps_anchored_now = false;    // this node's fix anchored the window
   int vo_downweighted = 0;          // active VO edges in the window with weight < rejected_weight
+  double newest_vo_weight = 1.0;    // IRLS weight of the VO edge into this node (1: none or not down-weighted)
   int gps_downweighted = 0;         // active fixes in the window with weight < rejected_weight
   bool covariance_ok = false;
 };

@@ -69,6 +69,10 @@ Status StateEstimator::configure(runtime::ModuleContext& ctx) {
   wc.start_bias_sigma_rad_s = cfg->get_double("gyro_bias_sigma_rad_s");
   wc.start_yaw_sigma_rad = cfg->get_double("start_yaw_sigma_rad");
   wc.start_position_sigma_m = cfg->get_double("start_position_sigma_m");
+  constexpr se::LossKind kLosses[] = {se::LossKind::kNone, se::LossKind::kHuber, se::LossKind::kCauchy};
+  wc.vo_loss = se::RobustLoss{kLosses[cfg->get_enum_index("vo_loss")], cfg->get_double("vo_loss_scale")};
+  wc.gps_loss = se::RobustLoss{se::LossKind::kCauchy, cfg->get_double("gps_loss_scale")};
+  wc_rejected_weight_ = wc.rejected_weight;
   if (Status st = window_.configure(wc); !st) {
     return Status(ErrorCode::kConfig, "state_estimator: " + st.message());
   }
@@ -387,6 +391,10 @@ void StateEstimator::on_vo(const msg::VisualOdometry& m) {
     }
   }
   if (r->gps_downweighted > 0) ++counters_.gps_downweighted;
+  if (r->newest_vo_weight < wc_rejected_weight_) {
+    ++counters_.vo_downweighted;
+    fault(runtime::Severity::kInfo, kFaultVoRejected, "visual odometry edge down-weighted by its robust loss");
+  }
   // Velocity from the last edge (world).
   if (window_.size() >= 2) {
     const int n = window_.size();

@@ -48,6 +48,7 @@
 //                               order), or an IMU gap over max_imu_gap_s (no gyro edge)
 //   kFaultVoFailed     warning  VO not OK for this node: IMU / GPS carry on (cleared on OK)
 //   kFaultGpsRejected  info     a fix failed the innovation gate or was down-weighted
+//   kFaultVoRejected   info     the VO edge into the newest node was down-weighted by its loss
 //   kFaultSolver       error    the window could not be solved: it restarts empty
 //   kFaultPublish      error
 //
@@ -75,8 +76,15 @@ class StateEstimator final : public runtime::Module {
   static constexpr std::uint16_t kFaultGpsRejected = 703;
   static constexpr std::uint16_t kFaultSolver = 704;
   static constexpr std::uint16_t kFaultPublish = 705;
+  static constexpr std::uint16_t kFaultVoRejected = 706;
 
-  static constexpr std::array<config::ParamSpec, 24> kParams{{
+  static constexpr std::array<config::ParamSpec, 27> kParams{{
+      {.key = "vo_loss", .type = config::ParamType::kEnum, .unit = "", .default_value = "cauchy",
+       .choices = "none|huber|cauchy", .description = "robust loss of the VO edges"},
+      {.key = "vo_loss_scale", .type = config::ParamType::kDouble, .unit = "sigma", .default_value = "3", .min = 0.1,
+       .max = 1000, .description = "where the VO loss leaves the quadratic (whitened units)"},
+      {.key = "gps_loss_scale", .type = config::ParamType::kDouble, .unit = "sigma", .default_value = "3", .min = 0.1,
+       .max = 1000, .description = "Cauchy scale of the GPS edges (whitened units)"},
       {.key = "window_nodes", .type = config::ParamType::kInt, .unit = "1", .default_value = "20", .min = 2,
        .max = 200, .description = "states in the sliding window"},
       {.key = "max_iterations", .type = config::ParamType::kInt, .unit = "1", .default_value = "10", .min = 1,
@@ -128,7 +136,7 @@ class StateEstimator final : public runtime::Module {
   }};
 
   struct Counters {
-    std::uint64_t nodes = 0, vo_ok = 0, vo_failed = 0, vo_bridged = 0, vo_dropped = 0;
+    std::uint64_t nodes = 0, vo_ok = 0, vo_failed = 0, vo_bridged = 0, vo_dropped = 0, vo_downweighted = 0;
     std::uint64_t imu = 0, imu_bad = 0, imu_out_of_order = 0, imu_gaps = 0, gyro_edges = 0, inclinometer = 0;
     std::uint64_t gps = 0, gps_bad = 0, gps_used = 0, gps_gated = 0, gps_downweighted = 0;
     std::uint64_t altimeter = 0, altimeter_bad = 0, altimeter_used = 0;
@@ -203,6 +211,7 @@ class StateEstimator final : public runtime::Module {
   Eigen::Vector3d velocity_m_s_ = Eigen::Vector3d::Zero();
   Eigen::Vector3d last_rate_rad_s_ = Eigen::Vector3d::Zero();
   bool vo_fault_active_ = false;
+  double wc_rejected_weight_ = 0.0;  // the window's rejected_weight
   msg::PoseEstimate pose_;
   msg::PoseEstimate highrate_;
 };

@@ -210,6 +210,33 @@ TEST(SlidingWindow, AVoOutageGrowsTheCovarianceAndTheGyroCarriesTheAttitude) {
   EXPECT_LT(var_back - last_var, 0.2 * outage_var_m2);
 }
 
+// A gyro with a constant bias (the simulator's 0.2 deg/s class) and noisy
+// VO: the window estimates the bias and the attitude does not drift with it.
+TEST(SlidingWindow, AGyroBiasIsEstimatedAndTheHeadingDoesNotDrift) {
+  const Eigen::Vector3d bias_rad_s(0.002, -0.001, 0.0035);
+  SlidingWindowConfig c = config_for(20);
+  c.start_bias_sigma_rad_s = 0.005;
+  SlidingWindow w;
+  ASSERT_TRUE(w.configure(c).is_ok());
+  Noise noise;
+  noise.vo = 0.1;  // 2 mm / 0.2 mrad per frame: the simulator's VO class
+  double worst_rad = 0.0;
+  for (int k = 0; k < 900; ++k) {  // 60 s
+    NodeInput in = make_input(k, noise, true, false);
+    if (in.gyro.active) {
+      // Measured rate = true + bias: dR_meas = dR_true Exp(bias dt) (constant rates).
+      in.gyro.delta_q = (in.gyro.delta_q * so3_exp(bias_rad_s * kFrameDtS)).normalized();
+    }
+    ASSERT_TRUE(w.add_node(in).is_ok());
+    if (k >= 300) worst_rad = std::max(worst_rad, rotation_error(w, k));
+  }
+  std::printf("bias estimate %.5f %.5f %.5f (true %.5f %.5f %.5f), worst attitude error after 20 s %.4f rad\n",
+              w.newest_bias_rad_s().x(), w.newest_bias_rad_s().y(), w.newest_bias_rad_s().z(), bias_rad_s.x(),
+              bias_rad_s.y(), bias_rad_s.z(), worst_rad);
+  EXPECT_LT((w.newest_bias_rad_s() - bias_rad_s).norm(), 5e-4);
+  EXPECT_LT(worst_rad, 0.02);
+}
+
 TEST(SlidingWindow, BadInputIsRefusedAndLeavesTheWindowAsItWas) {
   SlidingWindow w;
   SlidingWindowConfig bad = config_for(1);
