@@ -46,7 +46,7 @@ bool measurement_finite(const NodeInput& in) {
   return true;
 }
 
-// H += w J_a^T J_b over the blocks of one factor's whitened Jacobians.
+// One factor's residual and Jacobians (up to three variables) at a point.
 struct Linearized {
   int m = 0;
   std::array<double, kMaxResidualDim> r{};

@@ -26,7 +26,7 @@
 //     grid256    an 8 x 8 x 4 lattice (2 m), snake-order odometry plus all
 //                lattice neighbours; initial values = composed odometry.
 //   The pose graphs are written as g2o files (RIVERMAP_BENCH_G2O_DIR, default
-//   /tmp/rivermap_bench_g2o) and read back, so that both solvers see exactly
+//   $TMPDIR/rivermap_bench_g2o) and read back, so that both solvers see exactly
 //   the graph that `rivermap posegraph FILE.g2o` sees (the vertex with the
 //   lowest id fixed, no robust loss).
 //
@@ -944,7 +944,9 @@ int main(int argc, char** argv) {
 
   // The problems. Pose graphs go through a g2o file (written, read back).
   const char* dir_env = std::getenv("RIVERMAP_BENCH_G2O_DIR");
-  const std::filesystem::path dir = dir_env != nullptr ? dir_env : "/tmp/rivermap_bench_g2o";
+  const std::filesystem::path dir =
+      dir_env != nullptr && *dir_env != '\0' ? std::filesystem::path(dir_env)
+                                            : std::filesystem::temp_directory_path() / "rivermap_bench_g2o";
   std::error_code ec;
   std::filesystem::create_directories(dir, ec);
   {

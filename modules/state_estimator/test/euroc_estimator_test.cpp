@@ -53,7 +53,7 @@ namespace {
 constexpr double kPi = 3.14159265358979323846;
 constexpr double kRadToDeg = 180.0 / kPi;
 
-// Bounds (measured on this excerpt, see /work/euroc/REPORT.md):
+// Bounds (measured on this excerpt, see docs/benchmarks.md):
 // - The accelerometer's mean specific force itself disagrees with the ground
 //   truth's vertical by 2.71 deg (euroc.hpp, GravityCheck: the Vicon
 //   attitude's own error / the IMU's mounting); the first node takes one
