@@ -34,7 +34,9 @@ function(rivermap_test name)
     set(ARG_PROPERTIES TIMEOUT 120)
   endif()
   if(ARG_HEAVY)
-    list(APPEND ARG_PROPERTIES LABELS heavy)
+    # A high COST makes ctest start the long tests first, also on a fresh
+    # clone that has no timing history, so they do not end the run alone.
+    list(APPEND ARG_PROPERTIES LABELS heavy COST 1000)
   endif()
   add_executable(${name} ${ARG_SOURCES} $<TARGET_OBJECTS:rivermap_alloc_hook_test>)
   target_compile_options(${name} PRIVATE ${RIVERMAP_WARNINGS})

@@ -4,7 +4,7 @@
 set(RIVERMAP_TEST_MISSION ${CMAKE_BINARY_DIR}/test-data/smoke20.mcap)
 add_test(NAME cli_mission_fixture
          COMMAND rivermap sim --mission smoke --seed 3 --duration 20 --camera-rate 1 --out ${RIVERMAP_TEST_MISSION})
-set_tests_properties(cli_mission_fixture PROPERTIES FIXTURES_SETUP cli_mission TIMEOUT 600)
+set_tests_properties(cli_mission_fixture PROPERTIES FIXTURES_SETUP cli_mission TIMEOUT 600 COST 2000)
 
 rivermap_test(cli_test SOURCES cli/cli_test.cpp DEPS rivermap_core
               PROPERTIES TIMEOUT 600 FIXTURES_REQUIRED cli_mission)
