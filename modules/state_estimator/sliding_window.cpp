@@ -23,6 +23,12 @@ using Vector18d = Eigen::Matrix<double, kPairDim, 1>;
 
 bool finite_q(const Eigen::Quaterniond& q) { return q.coeffs().allFinite(); }
 
+// Heading of the body x axis in the world ENU [rad], about the vertical.
+double heading_rad(const Eigen::Quaterniond& q) {
+  const Eigen::Matrix3d r = q.toRotationMatrix();
+  return std::atan2(r(1, 0), r(0, 0));
+}
+
 bool measurement_finite(const NodeInput& in) {
   if (in.vo.active && !(in.vo.translation_m.allFinite() && finite_q(in.vo.rotation) && in.vo.sqrt_information.allFinite())) {
     return false;
@@ -402,6 +408,26 @@ void SlidingWindow::marginalize_oldest() {
   --count_;
 }
 
+bool SlidingWindow::hold_gauge(const Se3& oldest_before) {
+  for (int i = 0; i < count_; ++i) {
+    if (node(i).input.gps.active) return false;
+  }
+  const Se3 oldest_after = se3_from_params(node(0).pose.data());
+  const double dyaw_rad = heading_rad(oldest_before.q) - heading_rad(oldest_after.q);
+  const Eigen::Quaterniond rz(Eigen::AngleAxisd(dyaw_rad, Eigen::Vector3d::UnitZ()));
+  // Rotate about the oldest node, then shift it back horizontally.
+  const Eigen::Vector3d pivot_m = oldest_after.t_m;
+  Eigen::Vector3d shift_m = oldest_before.t_m - oldest_after.t_m;
+  shift_m.z() = 0.0;
+  for (int i = 0; i < count_; ++i) {
+    Se3 t = se3_from_params(node(i).pose.data());
+    t.q = (rz * t.q).normalized();
+    t.t_m = pivot_m + rz * (t.t_m - pivot_m) + shift_m;
+    node(i).pose = se3_to_params(t);
+  }
+  return true;
+}
+
 Result<WindowUpdateReport> SlidingWindow::add_node(const NodeInput& in) {
   if (!configured_) return Status(ErrorCode::kInvalidArgument, "sliding window: not configured");
   if (count_ > 0 && in.t_ns <= newest_time_ns()) {
@@ -482,9 +508,11 @@ Result<WindowUpdateReport> SlidingWindow::add_node(const NodeInput& in) {
     return st;
   }
   report.initial_cost = level.lm.cost();
+  const Se3 oldest_before = se3_from_params(node(0).pose.data());
   while (level.lm.step()) {
   }
   store(level);
+  if (config_.hold_gauge_without_gps && count_ >= 2) report.gauge_held = hold_gauge(oldest_before);
   report.nodes = count_;
   report.vo_predicted = !in.vo.active && count_ > 1;
   report.iterations = level.lm.iterations();

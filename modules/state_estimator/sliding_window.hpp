@@ -29,6 +29,18 @@
 // linearization point is not fixed afterwards (no first-estimate Jacobians):
 // a known approximation of sliding-window smoothers.
 //
+// Gauge: without a GPS fix in the window, the heading and the horizontal
+// position are unobserved (every other factor is invariant under a rotation
+// about the world vertical and a horizontal shift), and only the prior's
+// weak start information holds them. LM then moved them freely: on the
+// simulator's river2km the heading of VO + gyro turned by 0.87 rad in 45 s,
+// more with more iterations, while VO alone stayed within 0.008 rad. So,
+// when no fix is in the window, each solve is followed by the rotation about
+// the vertical and the horizontal shift that put the oldest node back at its
+// heading and horizontal position before the solve (the gauge fixing of
+// sliding-window VIO smoothers). The relative geometry, the height, roll,
+// pitch and biases are untouched; with a fix in the window GPS moves them.
+//
 // VO outage: a node without VO gets the constant-velocity prediction as its
 // VO edge, with a covariance that grows with the gap, so that the position
 // stays defined and its covariance grows while the gyro, the inclinometer,
@@ -81,6 +93,9 @@ struct SlidingWindowConfig {
   // with these sigmas (translation: per second of gap).
   double outage_speed_sigma_m_s = 2.0;
   double outage_rotation_sigma_rad = 1.0;
+  // Hold the unobserved heading and horizontal position (see "Gauge" above)
+  // while no GPS fix is in the window.
+  bool hold_gauge_without_gps = true;
   // Gyro-bias random walk density [rad/s^2/sqrt(Hz)] (bias factor S = I / (sigma sqrt(dt))).
   double bias_random_walk_rad_s2_sqrt_hz = 1e-4;
 
@@ -118,6 +133,7 @@ struct WindowUpdateReport {
   double newest_vo_weight = 1.0;    // IRLS weight of the VO edge into this node (1: none or not down-weighted)
   int gps_downweighted = 0;         // active fixes in the window with weight < rejected_weight
   bool covariance_ok = false;
+  bool gauge_held = false;          // no fix in the window: heading and horizontal position held (see "Gauge")
 };
 
 class SlidingWindow {
@@ -166,6 +182,8 @@ class SlidingWindow {
   const Node& node(int i) const;
   void predict_new_node(const NodeInput& in, Node& out) const;
   void marginalize_oldest();
+  // The "Gauge" rule after a solve; false (nothing moved) with a fix in the window.
+  bool hold_gauge(const Se3& oldest_before);
   void load(Level& level);
   void store(const Level& level);
 

@@ -234,7 +234,59 @@ TEST(SlidingWindow, AGyroBiasIsEstimatedAndTheHeadingDoesNotDrift) {
               w.newest_bias_rad_s().x(), w.newest_bias_rad_s().y(), w.newest_bias_rad_s().z(), bias_rad_s.x(),
               bias_rad_s.y(), bias_rad_s.z(), worst_rad);
   EXPECT_LT((w.newest_bias_rad_s() - bias_rad_s).norm(), 5e-4);
-  EXPECT_LT(worst_rad, 0.02);
+  // Holding the unobserved heading (no GPS here) freezes the heading error
+  // the bias made before it was estimated: 0.012-0.030 rad over seeds 1-6,
+  // against 0.004-0.017 with the heading left free (where the window turns
+  // away on real VO + gyro: WithoutGpsTheUnobservedHeadingIsHeld).
+  EXPECT_LT(worst_rad, 0.035);
+}
+
+// Without GPS the heading is a gauge: every factor but the weak start prior
+// is invariant under a rotation about the vertical. With VO and gyro that
+// disagree by their noise (and many LM iterations), the window used to turn
+// away (0.87 rad in 45 s on the simulator); held, it keeps the heading of
+// the relative edges (see "Gauge" in sliding_window.hpp).
+double heading_drift_without_gps(bool hold) {
+  SlidingWindowConfig c = config_for(20);
+  c.start_yaw_sigma_rad = 3.2;  // the module's default: the heading is left to GPS
+  c.lm.max_iterations = 50;
+  c.hold_gauge_without_gps = hold;
+  SlidingWindow w;
+  EXPECT_TRUE(w.configure(c).is_ok());
+  Noise noise;
+  noise.vo = 0.5;
+  std::normal_distribution<double> n01(0.0, 1.0);
+  double worst_rad = 0.0;
+  for (int k = 0; k < 600; ++k) {  // 40 s
+    NodeInput in = make_input(k, noise, true, false);
+    in.altimeter.active = false;
+    if (in.gyro.active) {
+      const Eigen::Vector3d e(n01(noise.rng), n01(noise.rng), n01(noise.rng));
+      in.gyro.delta_q = (in.gyro.delta_q * so3_exp(e * (0.5 * kGyroSigmaRad))).normalized();
+    }
+    const Result<WindowUpdateReport> r = w.add_node(in);
+    EXPECT_TRUE(r.is_ok());
+    if (!r) return INFINITY;
+    if (hold && k > 0) {
+      EXPECT_TRUE(r->gauge_held);
+    }
+    const Eigen::Vector3d x_est = w.newest_orientation() * Eigen::Vector3d::UnitX();
+    const Eigen::Vector3d x_true = truth(k).q * Eigen::Vector3d::UnitX();
+    const double d = std::remainder(std::atan2(x_est.y(), x_est.x()) - std::atan2(x_true.y(), x_true.x()), 2.0 * M_PI);
+    worst_rad = std::max(worst_rad, std::abs(d));
+  }
+  return worst_rad;
+}
+
+TEST(SlidingWindow, WithoutGpsTheUnobservedHeadingIsHeld) {
+  const double held_rad = heading_drift_without_gps(true);
+  const double free_rad = heading_drift_without_gps(false);
+  std::printf("worst heading error over 40 s without GPS: held %.4f rad, free %.4f rad\n", held_rad, free_rad);
+  // VO (0.5 of 2 mrad) and gyro (0.5 of 1 mrad) per frame: a chain of 600
+  // edges random-walks by ~0.45 mrad * sqrt(600) = 0.011 rad (1 sigma); the
+  // free window turned by 0.55 rad.
+  EXPECT_LT(held_rad, 0.04);
+  EXPECT_GT(free_rad, 4.0 * held_rad);  // the fault the hold removes is still there without it
 }
 
 TEST(SlidingWindow, BadInputIsRefusedAndLeavesTheWindowAsItWas) {
