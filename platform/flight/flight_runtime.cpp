@@ -216,6 +216,7 @@ struct FlightRuntime::Impl {
   // Caller holds ex.mutex.
   void account_step(Executor& ex, ModuleSlot& slot, TimeNs cycle_ns, TimeNs lateness_ns) {
     slot.health.record_step(cycle_ns);
+    slot.health.record_cpu(cycle_ns);  // the executor's step time (its thread runs nothing else meanwhile)
     if (cycle_ns <= ex.entry->period_ns && lateness_ns <= ex.entry->period_ns) return;
     ++slot.health.deadline_misses;
     const TimeNs now = clock.now_ns();

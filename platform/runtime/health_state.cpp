@@ -31,6 +31,11 @@ void HealthState::record_step(std::uint64_t cycle_ns) {
   period_cycle_max_ns = std::max(period_cycle_max_ns, cycle_ns);
 }
 
+void HealthState::record_cpu(std::uint64_t cpu_ns) {
+  cpu_total_ns += cpu_ns;
+  cpu_max_ns = std::max(cpu_max_ns, cpu_ns);
+}
+
 void HealthState::record_fault(Severity severity, std::uint16_t code, std::string_view text,
                                TimeNs now_ns) {
   has_fault = true;

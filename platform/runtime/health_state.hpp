@@ -22,6 +22,11 @@ struct HealthState {
   std::uint64_t period_steps = 0;
   std::uint64_t memory_budget_bytes = 0;
   std::uint64_t memory_used_bytes = 0;
+  // Thread CPU time of the steps over the whole run [ns] (summary.json, the
+  // report). Never in the health message: in the deterministic replay the
+  // message carries cycle 0, so that the output digest does not depend on timing.
+  std::uint64_t cpu_total_ns = 0;
+  std::uint64_t cpu_max_ns = 0;
   Severity fault_severity = Severity::kInfo;
   bool has_fault = false;
   bool fault_active = false;
@@ -31,6 +36,7 @@ struct HealthState {
   char fault_text[96] = {};
 
   void record_step(std::uint64_t cycle_ns);
+  void record_cpu(std::uint64_t cpu_ns);
   void record_fault(Severity severity, std::uint16_t code, std::string_view text, TimeNs now_ns);
   void clear_fault();
   // Fills msg (no allocation) and resets the per-period figures.

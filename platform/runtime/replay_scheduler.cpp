@@ -5,12 +5,22 @@
 #include <limits>
 #include <string>
 
+#include <time.h>
+
 #include "platform/runtime/configure_module.hpp"
 
 namespace rivermap::runtime {
 
 namespace {
 constexpr TimeNs kNever = std::numeric_limits<TimeNs>::max();
+
+// This thread's CPU time [ns]: what a step cost, for summary.json only (the
+// replay's outputs and health messages never see it).
+std::uint64_t thread_cpu_ns() {
+  timespec ts{};
+  if (::clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts) != 0) return 0;
+  return static_cast<std::uint64_t>(ts.tv_sec) * kNsPerSecond + static_cast<std::uint64_t>(ts.tv_nsec);
+}
 }  // namespace
 
 struct ReplayScheduler::Impl {
@@ -171,7 +181,9 @@ struct ReplayScheduler::Impl {
       case EventKind::kMessage: {
         Subscription& sub = *subscriptions[e.index];
         void* m = sub.ring[sub.head];
+        const std::uint64_t cpu0_ns = thread_cpu_ns();
         sub.handler(m);
+        sub.owner->health.record_cpu(thread_cpu_ns() - cpu0_ns);
         sub.head = (sub.head + 1) % sub.ring.size();
         --sub.count;
         sub.owner->health.record_step(0);
@@ -180,7 +192,9 @@ struct ReplayScheduler::Impl {
       }
       case EventKind::kTimer: {
         Timer& timer = *timers[e.index];
+        const std::uint64_t cpu0_ns = thread_cpu_ns();
         timer.handler(e.t);
+        timer.owner->health.record_cpu(thread_cpu_ns() - cpu0_ns);
         timer.owner->health.record_step(0);
         ++stats.steps;
         if (timers_running) push_event(e.t + timer.period_ns, EventKind::kTimer, e.index);

@@ -74,7 +74,9 @@ int finish_run(const char* command, const std::string& out_dir, const ReportSour
             ", \"faults\": " + std::to_string(h.fault_count) + ", \"last_fault\": \"" + json_escape(h.fault_text) +
             "\", \"dropped\": " + std::to_string(h.dropped_messages) +
             ", \"memory_used_bytes\": " + std::to_string(h.memory_used_bytes) +
-            ", \"memory_budget_bytes\": " + std::to_string(h.memory_budget_bytes) + "}";
+            ", \"memory_budget_bytes\": " + std::to_string(h.memory_budget_bytes) +
+            ", \"cpu_total_ns\": " + std::to_string(h.cpu_total_ns) + ", \"cpu_max_ns\": " + std::to_string(h.cpu_max_ns) +
+            "}";
   }
   json += "\n  ],\n  \"notes\": [";
   for (std::size_t i = 0; i < r.notes.size(); ++i) {
