@@ -4,7 +4,7 @@
 
 set(RIVERMAP_IDL_FILES
   common laser_scan encoder image imu gps altimeter point_cloud pose river
-  obstacle velocity_limits collision health ground_truth visual_odometry)
+  obstacle velocity_limits collision health ground_truth visual_odometry canopy)
 # Files that define only enums/constants get no PubSubTypes from fastddsgen.
 set(RIVERMAP_IDL_NO_TOPIC common)
 
