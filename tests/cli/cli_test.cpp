@@ -69,7 +69,7 @@ TEST(Cli, InfoShowsEverySensorAtItsRate) {
 }
 
 TEST(Cli, MissingFileIsAnInputErrorNamingTheFile) {
-  const CliRun r = rivermap("run '" + tmpdir() + "/nope.mcap' --no-dds");
+  const CliRun r = rivermap("run --no-products '" + tmpdir() + "/nope.mcap' --no-dds");
   EXPECT_EQ(r.code, rivermap::cli::kExitInput);
   EXPECT_NE(r.out.find("nope.mcap"), std::string::npos) << r.out;
   const CliRun i = rivermap("info '" + tmpdir() + "/nope.mcap'");
@@ -78,7 +78,7 @@ TEST(Cli, MissingFileIsAnInputErrorNamingTheFile) {
 
 TEST(Cli, CorruptFileIsAnInputError) {
   write_file(tmpdir() + "/garbage.mcap", "this is not an mcap file at all");
-  const CliRun r = rivermap("run '" + tmpdir() + "/garbage.mcap' --no-dds");
+  const CliRun r = rivermap("run --no-products '" + tmpdir() + "/garbage.mcap' --no-dds");
   EXPECT_EQ(r.code, rivermap::cli::kExitInput) << r.out;
   EXPECT_NE(r.out.find("garbage.mcap"), std::string::npos) << r.out;
 }
@@ -88,7 +88,7 @@ TEST(Cli, TruncatedFileReplaysWhatIsReadableAndExitsWithAnInputError) {
   std::string bytes((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
   ASSERT_GT(bytes.size(), 1000u);
   write_file(tmpdir() + "/cut.mcap", bytes.substr(0, bytes.size() / 2));
-  const CliRun r = rivermap("run '" + tmpdir() + "/cut.mcap' --out '" + tmpdir() + "/e' --no-dds");
+  const CliRun r = rivermap("run --no-products '" + tmpdir() + "/cut.mcap' --out '" + tmpdir() + "/e' --no-dds");
   EXPECT_EQ(r.code, rivermap::cli::kExitInput) << r.out;
   EXPECT_NE(r.out.find("damaged"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("digest: "), std::string::npos) << r.out;  // the readable half was replayed
@@ -96,14 +96,14 @@ TEST(Cli, TruncatedFileReplaysWhatIsReadableAndExitsWithAnInputError) {
 
 TEST(Cli, BadConfigNamesTheKeyAndExitsWithAConfigError) {
   write_file(tmpdir() + "/bad.yaml", "sensor_watchdog:\n  imu_rate_hz: -3\n");
-  const CliRun r = rivermap("run " + kMission + " --config '" + tmpdir() + "/bad.yaml' --out '" + tmpdir() + "/f' --no-dds");
+  const CliRun r = rivermap("run --no-products " + kMission + " --config '" + tmpdir() + "/bad.yaml' --out '" + tmpdir() + "/f' --no-dds");
   EXPECT_EQ(r.code, rivermap::cli::kExitConfig) << r.out;
   EXPECT_NE(r.out.find("sensor_watchdog.imu_rate_hz"), std::string::npos) << r.out;
   write_file(tmpdir() + "/typo.yaml", "sensor_watchdg:\n  imu_rate_hz: 100\n");
-  const CliRun t = rivermap("run " + kMission + " --config '" + tmpdir() + "/typo.yaml' --out '" + tmpdir() + "/g' --no-dds");
+  const CliRun t = rivermap("run --no-products " + kMission + " --config '" + tmpdir() + "/typo.yaml' --out '" + tmpdir() + "/g' --no-dds");
   EXPECT_EQ(t.code, rivermap::cli::kExitConfig) << t.out;
   EXPECT_NE(t.out.find("sensor_watchdg"), std::string::npos) << t.out;
-  const CliRun m = rivermap("run " + kMission + " --config '" + tmpdir() + "/none.yaml' --no-dds");
+  const CliRun m = rivermap("run --no-products " + kMission + " --config '" + tmpdir() + "/none.yaml' --no-dds");
   EXPECT_EQ(m.code, rivermap::cli::kExitInput) << m.out;
 }
 
@@ -111,7 +111,7 @@ TEST(Cli, GraphModulesRunsOnlyTheListedModules) {
   // Only the watchdog: the summary lists it alone, and no module's outputs but its health.
   write_file(tmpdir() + "/graph.yaml", "graph:\n  modules: [sensor_watchdog]\n");
   const std::string dir = tmpdir() + "/graph";
-  const CliRun r = rivermap("run " + kMission + " --config '" + tmpdir() + "/graph.yaml' --out '" + dir + "' --no-dds");
+  const CliRun r = rivermap("run --no-products " + kMission + " --config '" + tmpdir() + "/graph.yaml' --out '" + dir + "' --no-dds");
   ASSERT_EQ(r.code, 0) << r.out;
   std::ifstream f(dir + "/summary.json");
   const std::string summary((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
@@ -122,7 +122,7 @@ TEST(Cli, GraphModulesRunsOnlyTheListedModules) {
   }
   // An unknown name is a config error naming it (and the modules there are).
   write_file(tmpdir() + "/graph_bad.yaml", "graph:\n  modules: [stereo_vo, warp_drive]\n");
-  const CliRun u = rivermap("run " + kMission + " --config '" + tmpdir() + "/graph_bad.yaml' --out '" + dir +
+  const CliRun u = rivermap("run --no-products " + kMission + " --config '" + tmpdir() + "/graph_bad.yaml' --out '" + dir +
                             "_bad' --no-dds");
   EXPECT_EQ(u.code, rivermap::cli::kExitConfig) << u.out;
   EXPECT_NE(u.out.find("warp_drive"), std::string::npos) << u.out;
@@ -131,7 +131,7 @@ TEST(Cli, GraphModulesRunsOnlyTheListedModules) {
   for (const char* yaml : {"graph:\n  modules: []\n", "graph:\n  modules: [stereo_vo, stereo_vo]\n",
                            "graph:\n  modulez: [stereo_vo]\n"}) {
     write_file(tmpdir() + "/graph_bad.yaml", yaml);
-    const CliRun e = rivermap("run " + kMission + " --config '" + tmpdir() + "/graph_bad.yaml' --out '" + dir +
+    const CliRun e = rivermap("run --no-products " + kMission + " --config '" + tmpdir() + "/graph_bad.yaml' --out '" + dir +
                               "_bad' --no-dds");
     EXPECT_EQ(e.code, rivermap::cli::kExitConfig) << yaml << e.out;
     EXPECT_NE(e.out.find("graph.modul"), std::string::npos) << yaml << e.out;
@@ -169,10 +169,10 @@ std::string slurp(const std::string& path) {
 
 TEST(Cli, RealtimeRunsTheModulesOnTheirThreadsOverDds) {
   // What the deterministic replay delivers from this file is the reference.
-  ASSERT_EQ(rivermap("run " + kMission + " --no-dds --out '" + tmpdir() + "/ref'").code, 0);
+  ASSERT_EQ(rivermap("run --no-products " + kMission + " --no-dds --out '" + tmpdir() + "/ref'").code, 0);
   const long expected = json_number(slurp(tmpdir() + "/ref/summary.json"), "\"inputs_delivered\": ");
   ASSERT_GT(expected, 4000);
-  const CliRun r = rivermap("run " + kMission + " --realtime --out '" + tmpdir() + "/rt'");
+  const CliRun r = rivermap("run --no-products " + kMission + " --realtime --out '" + tmpdir() + "/rt'");
   ASSERT_EQ(r.code, 0) << r.out;
   EXPECT_NE(r.out.find("mode:     realtime (not deterministic)"), std::string::npos) << r.out;
   const std::string json = slurp(tmpdir() + "/rt/summary.json");
@@ -211,7 +211,7 @@ TEST(Cli, RecordCapturesLiveTopicsFromARun) {
                           "' >/dev/null 2>&1 &";
   ASSERT_EQ(std::system(cmd.c_str()), 0);
   ::sleep(2);  // let the recorder discover
-  const CliRun r = rivermap("run " + kMission + " --speed 10 --out '" + tmpdir() + "/i'");
+  const CliRun r = rivermap("run --no-products " + kMission + " --speed 10 --out '" + tmpdir() + "/i'");
   ASSERT_EQ(r.code, 0) << r.out;
   ::sleep(5);  // the recorder stops itself at 8 s
   const CliRun info = rivermap("info '" + rec + "'");

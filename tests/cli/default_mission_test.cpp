@@ -48,11 +48,11 @@ TEST(Cli, DefaultMissionDigestIsTheSameOnEveryRunAndOverDds) {
   std::set<std::string> before;
   std::error_code ec;
   for (const auto& e : std::filesystem::directory_iterator(cache, ec)) before.insert(e.path().filename().string());
-  const CliRun a = rivermap("run --out '" + tmpdir() + "/a' --no-dds", cache);
+  const CliRun a = rivermap("run --no-products --out '" + tmpdir() + "/a' --no-dds", cache);
   ASSERT_EQ(a.code, 0) << a.out;
   EXPECT_TRUE(has_default_mission(cache));
   // outputs also published on loopback DDS
-  const CliRun b = rivermap("run --out '" + tmpdir() + "/b'", cache);
+  const CliRun b = rivermap("run --no-products --out '" + tmpdir() + "/b'", cache);
   ASSERT_EQ(b.code, 0) << b.out;
   ASSERT_EQ(last_line(a.out).rfind("digest: ", 0), 0u) << a.out;
   EXPECT_EQ(last_line(a.out).size(), std::string("digest: ").size() + 64);

@@ -229,7 +229,7 @@ TEST_F(EvalCli, TableSaysWhatIsMissing) {
   const CliRun r = rivermap_cli("eval '" + run_dir() + "'");
   ASSERT_EQ(r.code, 0) << r.out;
   EXPECT_NE(r.out.find("seg_error_pct"), std::string::npos) << r.out;
-  EXPECT_NE(r.out.find("n/a (no products/canopy.csv)"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("n/a (no products/canopy_height.csv)"), std::string::npos) << r.out;
   EXPECT_EQ(r.out.find("n/a (no rt/maps/river_tile)"), std::string::npos) << r.out;
 }
 

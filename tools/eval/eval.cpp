@@ -2,6 +2,7 @@
 
 #include <Eigen/Geometry>
 #include <algorithm>
+#include <cerrno>
 #include <cmath>
 #include <cstdlib>
 #include <limits>
@@ -640,6 +641,50 @@ Result<std::vector<std::vector<std::string>>> read_csv(const std::string& text, 
 
 }  // namespace
 
+namespace {
+
+std::optional<std::uint64_t> json_count(const std::string& v) {
+  if (v.empty() || v[0] == '-') return std::nullopt;
+  char* end = nullptr;
+  errno = 0;
+  const unsigned long long n = std::strtoull(v.c_str(), &end, 10);
+  if (*end != '\0' || errno == ERANGE) return std::nullopt;
+  return n;
+}
+
+// "modules": [{"name": ..., "memory_used_bytes": N, "memory_budget_bytes": N, ...}, ...]
+Status parse_modules(JsonWalker& j, std::vector<ModuleMemory>& out) {
+  if (!j.eat('[')) return Status(ErrorCode::kCorrupt, "\"modules\" is not an array");
+  if (j.eat(']')) return Status::ok();
+  do {
+    if (!j.eat('{')) return Status(ErrorCode::kCorrupt, "\"modules\" holds a non-object");
+    ModuleMemory m;
+    if (!j.eat('}')) {
+      do {
+        const std::optional<std::string> key = j.string();
+        if (!key || !j.eat(':')) return Status(ErrorCode::kCorrupt, "malformed JSON in \"modules\"");
+        if (*key == "name") {
+          const std::optional<std::string> v = j.string();
+          if (!v) return Status(ErrorCode::kCorrupt, "a module \"name\" is not a string");
+          m.name = *v;
+        } else if (*key == "memory_used_bytes" || *key == "memory_budget_bytes") {
+          const std::optional<std::uint64_t> n = json_count(j.scalar());
+          if (!n) return Status(ErrorCode::kCorrupt, "a module's \"" + *key + "\" is not a count");
+          (*key == "memory_used_bytes" ? m.used_bytes : m.budget_bytes) = *n;
+        } else if (!j.skip_value()) {
+          return Status(ErrorCode::kCorrupt, "malformed JSON at module key \"" + *key + "\"");
+        }
+      } while (j.eat(','));
+      if (!j.eat('}')) return Status(ErrorCode::kCorrupt, "malformed JSON in \"modules\"");
+    }
+    out.push_back(std::move(m));
+  } while (j.eat(','));
+  if (!j.eat(']')) return Status(ErrorCode::kCorrupt, "malformed JSON in \"modules\"");
+  return Status::ok();
+}
+
+}  // namespace
+
 Result<RunSummary> parse_summary_json(const std::string& text) {
   JsonWalker j(text);
   if (!j.eat('{')) return Status(ErrorCode::kCorrupt, "not a JSON object");
@@ -655,12 +700,12 @@ Result<RunSummary> parse_summary_json(const std::string& text) {
         s.input = *v;
         have_input = true;
       } else if (*key == "deadline_misses") {
-        const std::string v = j.scalar();
-        char* end = nullptr;
-        const unsigned long long n = std::strtoull(v.c_str(), &end, 10);
-        if (v.empty() || *end != '\0') return Status(ErrorCode::kCorrupt, "\"deadline_misses\" is not a count");
-        s.deadline_misses = n;
+        const std::optional<std::uint64_t> n = json_count(j.scalar());
+        if (!n) return Status(ErrorCode::kCorrupt, "\"deadline_misses\" is not a count");
+        s.deadline_misses = *n;
         have_misses = true;
+      } else if (*key == "modules") {
+        if (Status st = parse_modules(j, s.modules); !st) return st;
       } else if (!j.skip_value()) {
         return Status(ErrorCode::kCorrupt, "malformed JSON at key \"" + *key + "\"");
       }
@@ -694,7 +739,7 @@ Result<std::vector<WidthRow>> parse_width_csv(const std::string& text) {
 }
 
 Result<std::vector<CanopyRow>> parse_canopy_csv(const std::string& text) {
-  Result<std::vector<std::vector<std::string>>> rows = read_csv(text, "east_m,north_m,canopy_top_m,clearance_m");
+  Result<std::vector<std::vector<std::string>>> rows = read_csv(text, "east_m,north_m,canopy_top_m,clearance_m,corridor_m");
   if (!rows) return rows.status();
   std::vector<CanopyRow> out;
   for (const std::vector<std::string>& f : *rows) {

@@ -214,7 +214,7 @@ struct CanopyGrid {  // a GtCanopyGrid
   std::uint32_t width_cells = 0, height_cells = 0;
   std::vector<float> canopy_top_m;  // row-major from the south row; NaN = none
 };
-struct CanopyRow {  // one line of products/canopy.csv
+struct CanopyRow {  // one line of products/canopy_height.csv (corridor_m is not graded)
   double east_m = 0.0, north_m = 0.0, canopy_top_m = 0.0, clearance_m = 0.0;
 };
 // canopy_height_mae_m = mean |row.canopy_top_m - gt canopy_top_m of the grid
@@ -299,15 +299,21 @@ LimitResult limit_violations(std::span<const PoseSample> gt, std::span<const Obs
 
 // --- Readers ----------------------------------------------------------------
 
-// The two flat keys of summary.json `rivermap eval` needs (top level only:
-// the per-module objects carry their own deadline_misses).
+// What `rivermap eval` needs of summary.json: two top-level keys and, per
+// module, its memory against its budget (the top-level deadline_misses is the
+// sum of the modules').
+struct ModuleMemory {
+  std::string name;
+  std::uint64_t used_bytes = 0, budget_bytes = 0;
+};
 struct RunSummary {
   std::string input;
   std::uint64_t deadline_misses = 0;
+  std::vector<ModuleMemory> modules;
 };
 Result<RunSummary> parse_summary_json(const std::string& text);
 
-// products/river_width.csv and products/canopy.csv (header line required).
+// products/river_width.csv and products/canopy_height.csv (header line required).
 Result<std::vector<WidthRow>> parse_width_csv(const std::string& text);
 Result<std::vector<CanopyRow>> parse_canopy_csv(const std::string& text);
 

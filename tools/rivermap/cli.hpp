@@ -35,6 +35,8 @@ int cmd_probe(const std::vector<std::string>& args);
 int cmd_fly(const std::vector<std::string>& args);
 int cmd_posegraph(const std::vector<std::string>& args);
 int cmd_segment(const std::vector<std::string>& args);
+int cmd_products(const std::vector<std::string>& args);
+int cmd_report(const std::vector<std::string>& args);
 
 // The bundled default mission (the simulator's smoke mission, fixed seed):
 // generated on first use and cached (RIVERMAP_CACHE_DIR, else
@@ -46,5 +48,11 @@ bool stderr_is_terminal();
 std::string json_escape(std::string_view s);
 // mkdir -p.
 Status make_dirs(const std::string& dir);
+
+// Writes RUN_DIR/products (tools/products/products.hpp) and prints what was
+// made to stderr; the exit code (kExitFailure on a write error, kExitInput on
+// a missing or corrupt outputs.mcap).
+int write_products_step(const char* command, const std::string& run_dir, const std::string& input_mcap,
+                        bool write_cloud, bool write_octree);
 
 }  // namespace rivermap::cli

@@ -22,6 +22,8 @@ namespace rivermap::cli {
 
 namespace {
 
+constexpr double kPercent = 100.0;
+
 constexpr const char* kEvalHelp = R"(usage: rivermap eval RUN_DIR [--json] [--input FILE.mcap] [options]
 
 Grades the outputs of `rivermap run` in RUN_DIR (outputs.mcap, summary.json,
@@ -34,10 +36,12 @@ truth is absent is reported as n/a (and left out of the JSON).
                                      rt/perception/river_probability vs rt/gt/river_mask
   river_map_iou, bank_error_m        rt/maps/river_tile vs rt/gt/river_centerline
   width_mae_m, width_stations, width_stations_unobserved   products/river_width.csv
-  canopy_height_mae_m, canopy_cells  products/canopy.csv vs rt/gt/canopy_grid
+  canopy_height_mae_m, canopy_cells  products/canopy_height.csv vs rt/gt/canopy_grid
   thin_obstacles_detected, thin_obstacles_total   rt/perception/registered_cloud vs rt/gt/obstacles
   limit_violations, limit_messages   rt/safety/velocity_limits vs true state and rt/gt/obstacles
   deadline_misses                    from summary.json
+  river_map_memory_bytes, river_map_memory_budget_pct, canopy_map_memory_bytes,
+  canopy_map_memory_budget_pct       summary.json: the map modules' memory and its share of their budget
 options:
   --json                    one JSON object on stdout instead of the table
   --input FILE.mcap         the recording with the ground truth (default: summary.json "input")
@@ -350,7 +354,7 @@ int cmd_eval(const std::vector<std::string>& args) {
   std::optional<std::vector<eval::WidthRow>> width_rows;
   std::optional<std::vector<eval::CanopyRow>> canopy_rows;
   const std::string width_path = o.run_dir + "/products/river_width.csv";
-  const std::string canopy_path = o.run_dir + "/products/canopy.csv";
+  const std::string canopy_path = o.run_dir + "/products/canopy_height.csv";
   if (file_exists(width_path)) {
     Result<std::string> text = read_text(width_path);
     if (!text) return fail("eval", text.status());
@@ -412,7 +416,7 @@ int cmd_eval(const std::vector<std::string>& args) {
     add("width_stations_unobserved", w ? count(w->unobserved) : std::nullopt, why, true);
   }
   {
-    const std::string why = !canopy_rows ? "no products/canopy.csv" : !truth.canopy ? "no rt/gt/canopy_grid" : "";
+    const std::string why = !canopy_rows ? "no products/canopy_height.csv" : !truth.canopy ? "no rt/gt/canopy_grid" : "";
     std::optional<eval::CanopyResult> c;
     if (canopy_rows && truth.canopy) c = eval::canopy_error(*canopy_rows, *truth.canopy);
     add("canopy_height_mae_m", c ? c->canopy_height_mae_m : std::nullopt,
@@ -438,6 +442,18 @@ int cmd_eval(const std::vector<std::string>& args) {
     add("limit_messages", l ? count(l->messages) : std::nullopt, why, true);
   }
   add("deadline_misses", count(summary->deadline_misses), "", true);
+  // The map modules' memory: allocated in configure, so the peak is what they hold.
+  for (const char* name : {"river_map", "canopy_map"}) {
+    const auto m = std::find_if(summary->modules.begin(), summary->modules.end(),
+                                [&](const eval::ModuleMemory& mm) { return mm.name == name; });
+    const bool have = m != summary->modules.end() && m->budget_bytes > 0;
+    const std::string why = std::string(name) + " not in the run's graph";
+    add(std::string(name) + "_memory_bytes", have ? count(m->used_bytes) : std::nullopt, why, true);
+    add(std::string(name) + "_memory_budget_pct",
+        have ? std::optional(kPercent * static_cast<double>(m->used_bytes) / static_cast<double>(m->budget_bytes))
+             : std::nullopt,
+        why);
+  }
 
   auto format = [](const Figure& f) {
     char buf[64];

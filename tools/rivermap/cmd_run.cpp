@@ -45,6 +45,8 @@ options:
                    outputs recorded from DDS (not deterministic: the digest then
                    depends on thread timing)
   --no-dds         do not publish outputs on DDS
+  --no-products    do not write DIR/products (the river and canopy maps,
+                   the cloud and the OctoMap: `rivermap products --help`)
   --help           this text
 )";
 
@@ -231,6 +233,7 @@ int cmd_run(const std::vector<std::string>& args) {
   double speed = 0.0;
   bool realtime = false;
   bool use_dds = true;
+  bool products = true;
   for (std::size_t i = 0; i < args.size(); ++i) {
     const std::string& a = args[i];
     auto value = [&](const char* name) -> const std::string* {
@@ -264,6 +267,8 @@ int cmd_run(const std::vector<std::string>& args) {
       realtime = true;
     } else if (a == "--no-dds") {
       use_dds = false;
+    } else if (a == "--no-products") {
+      products = false;
     } else if (!a.empty() && a[0] == '-') {
       std::fprintf(stderr, "rivermap run: unknown option '%s'\n%s", a.c_str(), kRunHelp);
       return kExitUsage;
@@ -315,8 +320,9 @@ int cmd_run(const std::vector<std::string>& args) {
 
   if (Status st = make_dirs(out_dir); !st) return fail("run", st);
   RunContext rc{*cfg, input, input_path, out_dir, tty};
-  if (realtime) return run_flight(rc, graph, *dds_opts);
-  return run_replay(rc, graph, use_dds ? &*dds_opts : nullptr, speed);
+  const int code = realtime ? run_flight(rc, graph, *dds_opts) : run_replay(rc, graph, use_dds ? &*dds_opts : nullptr, speed);
+  if (code != kExitOk || !products) return code;
+  return write_products_step("run", out_dir, input_path, true, true);
 }
 
 }  // namespace rivermap::cli

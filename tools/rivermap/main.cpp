@@ -11,7 +11,7 @@ namespace {
 constexpr const char* kUsage = R"(usage: rivermap <command> [options]
 
 commands:
-  run [FILE.mcap] [--out DIR] [--config FILE] [--realtime] [--speed N] [--no-dds]
+  run [FILE.mcap] [--out DIR] [--config FILE] [--realtime] [--speed N] [--no-dds] [--no-products]
         replay a recording (default: the bundled mission) through the module graph
   info FILE.mcap
         topics, types, message counts, rates and time span of a recording
@@ -35,6 +35,10 @@ commands:
         optimize an SE3 pose graph with the estimator's LM / CHOLMOD core
   segment IMAGES_DIR --out DIR (--attitude FILE | --horizon ROW) [--gt MASKS_DIR]
         the river segmenter on a folder of images: masks, overlays, error table
+  products RUN_DIR [--input FILE.mcap] [--no-cloud] [--no-octree]
+        (re)write a run's mission products into RUN_DIR/products
+  report RUN_DIR --out DIR
+        the mission report: DIR/report.html with its figures
 
 `rivermap <command> --help` describes each command.
 exit codes: 0 ok, 1 job failed, 2 usage, 3 bad input file, 4 bad config, 5 device unavailable
@@ -62,6 +66,8 @@ int main(int argc, char** argv) {
   if (command == "fly") return rivermap::cli::cmd_fly(args);
   if (command == "posegraph") return rivermap::cli::cmd_posegraph(args);
   if (command == "segment") return rivermap::cli::cmd_segment(args);
+  if (command == "products") return rivermap::cli::cmd_products(args);
+  if (command == "report") return rivermap::cli::cmd_report(args);
   std::fprintf(stderr, "rivermap: unknown command '%s'\n%s", command.c_str(), kUsage);
   return rivermap::cli::kExitUsage;
 }

@@ -230,12 +230,12 @@ TEST(EvalCanopy, MaeOverCellsWhereBothAreFinite) {
   const float nanf = std::numeric_limits<float>::quiet_NaN();
   const CanopyGrid grid{0.0, 0.0, 2.0, 3, 2, {1, 2, 3, 4, 5, nanf}};
   const auto rows = parse_canopy_csv(
-      "east_m,north_m,canopy_top_m,clearance_m\n"
-      "1,1,1.5,nan\n"    // cell (0, 0) = 1: 0.5
-      "5,3,3,1\n"        // cell (2, 1): no canopy, skipped
-      "3,3,6,nan\n"      // cell (1, 1) = 5: 1.0
-      "1,1,nan,nan\n"    // no estimate, skipped
-      "100,1,2,1\n");    // outside the grid, skipped
+      "east_m,north_m,canopy_top_m,clearance_m,corridor_m\n"
+      "1,1,1.5,nan,nan\n"  // cell (0, 0) = 1: 0.5
+      "5,3,3,1,1\n"        // cell (2, 1): no canopy, skipped
+      "3,3,6,nan,2\n"      // cell (1, 1) = 5: 1.0
+      "1,1,nan,nan,nan\n"  // no estimate, skipped
+      "100,1,2,1,1\n");    // outside the grid, skipped
   ASSERT_TRUE(rows) << rows.status().to_string();
   const CanopyResult r = canopy_error(*rows, grid);
   ASSERT_TRUE(r.canopy_height_mae_m);
