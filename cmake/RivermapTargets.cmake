@@ -21,22 +21,34 @@ else()
   set(RIVERMAP_SANITIZED OFF)
 endif()
 
-# rivermap_test(NAME SOURCES... [DEPS ...] [PROPERTIES ...] [HEAVY]) - one
+# The tests with threads of their own (THREADED below), and what they run:
+# the tsan preset builds and runs only these (`tools/dev`); TSan has nothing
+# to say about single-threaded code, and the whole tree under it would take a
+# quarter of the CI budget.
+add_custom_target(rivermap_threaded_tests)
+
+# rivermap_test(NAME SOURCES... [DEPS ...] [PROPERTIES ...] [HEAVY] [THREADED]) - one
 # gtest binary, registered with ctest (each test 120 s at most unless
 # PROPERTIES says otherwise). HEAVY marks end-to-end runs over minutes of
 # simulated mission: they carry the ctest label `heavy`, which the release
 # preset runs and the sanitizer presets exclude (their code paths are covered
 # there by the short unit and fixture tests; a full mission under TSan takes
-# longer than the CI budget).
+# longer than the CI budget). THREADED marks tests of code that runs threads
+# (the flight runtime, DDS, drivers, the realtime CLI, the renderer): label
+# `threads`, the tsan preset's selection.
 function(rivermap_test name)
-  cmake_parse_arguments(ARG "HEAVY" "" "SOURCES;DEPS;PROPERTIES" ${ARGN})
+  cmake_parse_arguments(ARG "HEAVY;THREADED" "" "SOURCES;DEPS;PROPERTIES" ${ARGN})
   if(NOT ARG_PROPERTIES)
     set(ARG_PROPERTIES TIMEOUT 120)
   endif()
+  # One label per test (a list value would not survive gtest_discover_tests'
+  # PROPERTIES); a heavy test runs in no sanitizer preset anyway.
   if(ARG_HEAVY)
     # A high COST makes ctest start the long tests first, also on a fresh
     # clone that has no timing history, so they do not end the run alone.
     list(APPEND ARG_PROPERTIES LABELS heavy COST 1000)
+  elseif(ARG_THREADED)
+    list(APPEND ARG_PROPERTIES LABELS threads)
   endif()
   add_executable(${name} ${ARG_SOURCES} $<TARGET_OBJECTS:rivermap_alloc_hook_test>)
   target_compile_options(${name} PRIVATE ${RIVERMAP_WARNINGS})
@@ -45,6 +57,9 @@ function(rivermap_test name)
     target_compile_definitions(${name} PRIVATE RIVERMAP_SANITIZED=1)
   endif()
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES ${ARG_PROPERTIES})
+  if(ARG_THREADED)
+    add_dependencies(rivermap_threaded_tests ${name})
+  endif()
 endfunction()
 
 # rivermap_benchmark(NAME SOURCES... [DEPS ...])

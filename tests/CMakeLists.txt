@@ -6,7 +6,7 @@ add_test(NAME cli_mission_fixture
          COMMAND rivermap sim --mission smoke --seed 3 --duration 20 --camera-rate 1 --out ${RIVERMAP_TEST_MISSION})
 set_tests_properties(cli_mission_fixture PROPERTIES FIXTURES_SETUP cli_mission TIMEOUT 600 COST 2000)
 
-rivermap_test(cli_test SOURCES cli/cli_test.cpp DEPS rivermap_core
+rivermap_test(cli_test THREADED SOURCES cli/cli_test.cpp DEPS rivermap_core
               PROPERTIES TIMEOUT 600 FIXTURES_REQUIRED cli_mission)
 target_compile_definitions(cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
                                             RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}")
@@ -20,7 +20,7 @@ target_compile_definitions(default_mission_test PRIVATE RIVERMAP_CLI_PATH="$<TAR
 add_dependencies(default_mission_test rivermap)
 
 # `rivermap run` / `rivermap products`: the mission products and their bad inputs (fixture).
-rivermap_test(products_cli_test SOURCES cli/products_cli_test.cpp PROPERTIES TIMEOUT 600 FIXTURES_REQUIRED cli_mission)
+rivermap_test(products_cli_test HEAVY SOURCES cli/products_cli_test.cpp PROPERTIES TIMEOUT 600 FIXTURES_REQUIRED cli_mission)
 target_compile_definitions(products_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
                                                      RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}")
 add_dependencies(products_cli_test rivermap)
@@ -41,12 +41,12 @@ target_compile_definitions(calibrate_laser_cli_test PRIVATE RIVERMAP_CLI_PATH="$
 add_dependencies(calibrate_laser_cli_test rivermap)
 
 # `rivermap probe` against the SCIP emulator and stand-ins for broken devices (no fixture).
-rivermap_test(probe_cli_test SOURCES cli/probe_cli_test.cpp DEPS rivermap_scip_emulator PROPERTIES TIMEOUT 120)
+rivermap_test(probe_cli_test THREADED SOURCES cli/probe_cli_test.cpp DEPS rivermap_scip_emulator PROPERTIES TIMEOUT 120)
 target_compile_definitions(probe_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>")
 add_dependencies(probe_cli_test rivermap)
 
 # `rivermap fly` with the SCIP emulator, the motor emulator and a replay of the fixture mission.
-rivermap_test(fly_cli_test SOURCES cli/fly_cli_test.cpp DEPS rivermap_scip_emulator rivermap_record
+rivermap_test(fly_cli_test THREADED SOURCES cli/fly_cli_test.cpp DEPS rivermap_scip_emulator rivermap_record
               PROPERTIES TIMEOUT 180 FIXTURES_REQUIRED cli_mission)
 target_compile_definitions(fly_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
                                                 RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}"
@@ -68,7 +68,7 @@ add_dependencies(segment_cli_test rivermap)
 # `rivermap report` on a run of the fixture mission (the run is shared by the
 # tests under a lock in build/test-data/report_cli), its exit codes, and the
 # page in headless Chromium (skipped without chromium on PATH).
-rivermap_test(report_cli_test SOURCES cli/report_cli_test.cpp DEPS ${OpenCV_LIBS}
+rivermap_test(report_cli_test HEAVY SOURCES cli/report_cli_test.cpp DEPS ${OpenCV_LIBS}
               PROPERTIES TIMEOUT 300 FIXTURES_REQUIRED cli_mission)
 target_include_directories(report_cli_test SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_compile_definitions(report_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"

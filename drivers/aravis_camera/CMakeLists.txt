@@ -12,7 +12,7 @@ target_link_libraries(rivermap_aravis_camera PRIVATE PkgConfig::ARAVIS)
 
 if(RIVERMAP_BUILD_TESTS)
   # Driver logic against the scripted camera: no Aravis at run time.
-  rivermap_test(aravis_camera_test SOURCES test/aravis_camera_test.cpp
+  rivermap_test(aravis_camera_test THREADED SOURCES test/aravis_camera_test.cpp
     DEPS rivermap_aravis_camera PROPERTIES TIMEOUT 60)
   # Against Aravis' own fake cameras: arv-fake-gv-camera-0.8 on 127.0.0.1
   # (a child process per test) and the in-process "Fake" interface. The GigE
@@ -23,7 +23,7 @@ if(RIVERMAP_BUILD_TESTS)
   if(NOT RIVERMAP_SANITIZED)
     list(APPEND _arv_fake_sources test/malloc_count.cpp)
   endif()
-  rivermap_test(aravis_fake_camera_test SOURCES ${_arv_fake_sources}
+  rivermap_test(aravis_fake_camera_test THREADED SOURCES ${_arv_fake_sources}
     DEPS rivermap_aravis_camera PROPERTIES TIMEOUT 120 RESOURCE_LOCK aravis_gige_3956)
   if(NOT RIVERMAP_SANITIZED)
     target_compile_definitions(aravis_fake_camera_test PRIVATE RIVERMAP_COUNT_LIBRARY_MALLOC=1)

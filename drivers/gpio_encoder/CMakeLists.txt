@@ -12,7 +12,7 @@ if(RIVERMAP_BUILD_TESTS)
   rivermap_test(gpio_encoder_decoder_test
     SOURCES test/quadrature_decoder_test.cpp test/sync_stamper_test.cpp
     DEPS rivermap_gpio_encoder PROPERTIES TIMEOUT 30)
-  rivermap_test(gpio_encoder_driver_test
+  rivermap_test(gpio_encoder_driver_test THREADED
     SOURCES test/gpio_encoder_driver_test.cpp test/gpiod_uri_test.cpp
     DEPS rivermap_gpio_encoder PROPERTIES TIMEOUT 30)
 endif()

@@ -7,7 +7,7 @@ rivermap_library(rivermap_hokuyo
 if(RIVERMAP_BUILD_TESTS)
   rivermap_test(hokuyo_scip_test SOURCES test/scip_test.cpp DEPS rivermap_hokuyo_scip
     PROPERTIES TIMEOUT 20)
-  rivermap_test(hokuyo_driver_test SOURCES test/hokuyo_driver_test.cpp
+  rivermap_test(hokuyo_driver_test THREADED SOURCES test/hokuyo_driver_test.cpp
     DEPS rivermap_hokuyo rivermap_scip_emulator PROPERTIES TIMEOUT 60)
 endif()
 

@@ -4,6 +4,6 @@ rivermap_library(rivermap_v4l2_camera
   DEPS rivermap_msgs rivermap_config rivermap_clock Threads::Threads)
 
 if(RIVERMAP_BUILD_TESTS)
-  rivermap_test(v4l2_camera_test SOURCES test/v4l2_camera_test.cpp DEPS rivermap_v4l2_camera
+  rivermap_test(v4l2_camera_test THREADED SOURCES test/v4l2_camera_test.cpp DEPS rivermap_v4l2_camera
     PROPERTIES TIMEOUT 60)
 endif()

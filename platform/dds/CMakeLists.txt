@@ -5,5 +5,5 @@ rivermap_library(rivermap_dds SOURCES dds.cpp DEPS rivermap_msgs rivermap_config
 if(RIVERMAP_BUILD_TESTS)
   # Opens real sockets and shared-memory segments; each test picks its DDS
   # domain from its pid so that parallel ctest runs stay apart.
-  rivermap_test(dds_test SOURCES test/dds_test.cpp DEPS rivermap_dds)
+  rivermap_test(dds_test THREADED SOURCES test/dds_test.cpp DEPS rivermap_dds)
 endif()

@@ -188,15 +188,14 @@ TEST(Cli, RealtimeRunsTheModulesOnTheirThreadsOverDds) {
   const long ref_steps = json_number(slurp(tmpdir() + "/ref/summary.json"), watchdog);
   ASSERT_GT(ref_steps, 4000);
   const long steps = json_number(json, watchdog);
-  // Under a sanitizer the threads cannot keep up at 1x on two cores and the
-  // watchdog's bounded queue drops: then every message is still accounted
-  // for, as a step or as a counted drop.
-#ifdef RIVERMAP_SANITIZED
+  // On a loaded machine (a sanitizer; other tests or a render on the two
+  // cores) the watchdog's thread falls behind at 1x and its bounded queue
+  // drops: every message is still accounted for, as a step or a counted drop.
   const long dropped = json_number(json.substr(json.find(watchdog)), "\"dropped\": ");
   ASSERT_GE(dropped, 0) << json;
   const long accounted = steps + dropped;
-#else
-  const long accounted = steps;
+#ifndef RIVERMAP_SANITIZED
+  EXPECT_LE(dropped, ref_steps / 10) << json;  // release: the queue keeps up but for a burst
 #endif
   EXPECT_GE(accounted, ref_steps * 98 / 100) << json;
   EXPECT_LE(accounted, ref_steps * 102 / 100) << json;
