@@ -120,59 +120,31 @@ void RiverMap::on_pose(const msg::PoseEstimate& m) {
     return;
   }
   const TimeNs t = static_cast<TimeNs>(m.timestamp_sample());
-  const bool newer = pose_count_ == 0 || t > poses_[(pose_head_ + kPoseRing - 1) % kPoseRing].t_ns;
+  const bool newer = poses_.empty() || t > poses_.newest().t_ns;
   if (quat.norm() < kMinQuatNorm || m.frame() != msg::FRAME_WORLD_ENU || !newer) {
     ++counters_.bad_poses;
     return;
   }
   const Pose pose{t, quat.normalized(), Eigen::Vector3d(p[0], p[1], p[2])};
-  if (pose_count_ > 0) {
-    const Pose& last = poses_[(pose_head_ + kPoseRing - 1) % kPoseRing];
+  if (!poses_.empty()) {
+    const Pose& last = poses_.newest();
     const double dt_s = static_cast<double>(t - last.t_ns) / static_cast<double>(kNsPerSecond);
     const double moved_m = (pose.p_m - last.p_m).norm();
     const double turned_rad = last.q.angularDistance(pose.q);
     if (moved_m > max_speed_m_s_ * dt_s + kJumpSlack_m || turned_rad > max_turn_rate_rad_s_ * dt_s + kJumpSlack_rad) {
       // A reset: nothing is interpolated across it, and the estimator settles first.
       ++counters_.pose_jumps;
-      pose_count_ = 0;
+      poses_.clear();
       holdoff_until_ns_ = t + holdoff_ns_;
       fault(runtime::Severity::kWarning, kFaultPoseJump, "pose jump: integration held off");
     }
   }
-  poses_[pose_head_] = pose;
-  pose_head_ = (pose_head_ + 1) % kPoseRing;
-  pose_count_ = std::min(pose_count_ + 1, kPoseRing);
+  const bool stored = poses_.push(pose);  // newer than the newest: checked above
+  if (!stored) ++counters_.bad_poses;
   if (have_pending_ && t >= pending_.timestamp_sample()) {
     have_pending_ = false;
     integrate(pending_);
   }
-}
-
-bool RiverMap::pose_at(TimeNs t, Pose& out) const {
-  if (pose_count_ == 0) return false;
-  const auto at = [&](std::size_t i) -> const Pose& {  // 0 = oldest
-    return poses_[(pose_head_ + kPoseRing - pose_count_ + i) % kPoseRing];
-  };
-  const Pose& oldest = at(0);
-  const Pose& newest = at(pose_count_ - 1);
-  if (t >= newest.t_ns) {
-    out = newest;
-    return t - newest.t_ns <= pose_max_gap_ns_;
-  }
-  if (t <= oldest.t_ns) {
-    out = oldest;
-    return oldest.t_ns - t <= pose_max_gap_ns_;
-  }
-  for (std::size_t i = pose_count_ - 1; i > 0; --i) {
-    const Pose& a = at(i - 1);
-    const Pose& b = at(i);
-    if (a.t_ns <= t && t <= b.t_ns) {
-      const double f = static_cast<double>(t - a.t_ns) / static_cast<double>(std::max<TimeNs>(b.t_ns - a.t_ns, 1));
-      out = Pose{t, a.q.slerp(f, b.q), a.p_m + f * (b.p_m - a.p_m)};
-      return b.t_ns - a.t_ns <= 2 * pose_max_gap_ns_;
-    }
-  }
-  return false;
 }
 
 void RiverMap::on_info(const msg::CameraInfo& m) {
@@ -367,8 +339,8 @@ void RiverMap::on_probability(const msg::RiverProbabilityImage& m) {
   }
   // The pose of the image time may still be on its way (the estimator publishes a node
   // after the segmentation published its image): wait for it rather than extrapolate.
-  if (pose_count_ > 0) {
-    const TimeNs newest = poses_[(pose_head_ + kPoseRing - 1) % kPoseRing].t_ns;
+  if (!poses_.empty()) {
+    const TimeNs newest = poses_.newest().t_ns;
     if (newest < t && t - newest <= pose_max_gap_ns_ &&
         m.probability().size() <= pending_.probability().capacity()) {
       pending_ = m;  // within the reserve

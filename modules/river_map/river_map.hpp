@@ -83,6 +83,7 @@
 #include <vector>
 
 #include "modules/river_map/water_projection.hpp"
+#include "platform/geometry/pose_history.hpp"
 #include "platform/runtime/module.hpp"
 
 namespace rivermap::modules {
@@ -186,17 +187,13 @@ class RiverMap final : public runtime::Module {
   void publish_dirty();
 
  private:
-  struct Pose {
-    TimeNs t_ns;
-    Eigen::Quaterniond q;
-    Eigen::Vector3d p_m;
-  };
+  using Pose = geometry::TimedPose;
   void on_probability(const msg::RiverProbabilityImage& m);
   void integrate(const msg::RiverProbabilityImage& m);
   void on_pose(const msg::PoseEstimate& m);
   void on_info(const msg::CameraInfo& m);
   void on_altimeter(const msg::Altimeter& m);
-  bool pose_at(TimeNs t, Pose& out) const;
+  bool pose_at(TimeNs t, Pose& out) const { return poses_.at(t, pose_max_gap_ns_, out); }
   double water_z_at(TimeNs t, const Pose& body);
   void update_working_area(const Eigen::Vector3d& cam_m);
   Tile* acquire(std::int32_t te, std::int32_t tn);
@@ -219,9 +216,8 @@ class RiverMap final : public runtime::Module {
   int tile_cells_ = 256;
   TimeNs pose_max_gap_ns_ = 0, period_ns_ = 0, next_due_ns_ = 0, altimeter_max_age_ns_ = 0, holdoff_ns_ = 0;
   bool started_ = false;
-  // Pose ring (newest at head - 1) and jump hold-off.
-  std::array<Pose, kPoseRing> poses_{};
-  std::size_t pose_head_ = 0, pose_count_ = 0;
+  // Pose ring and jump hold-off.
+  geometry::PoseHistory<kPoseRing> poses_;
   TimeNs holdoff_until_ns_ = 0;
   bool jumped_ = false;
   // Altimeter: latest accepted-finite sample.

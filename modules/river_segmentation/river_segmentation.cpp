@@ -95,41 +95,11 @@ void RiverSegmentation::on_pose(const msg::PoseEstimate& m) {
   const auto& q = m.orientation_q();
   const Eigen::Quaterniond quat(q[0], q[1], q[2], q[3]);
   const bool finite = std::isfinite(p[0]) && std::isfinite(p[1]) && std::isfinite(p[2]) && std::isfinite(quat.norm());
-  const bool newer = pose_count_ == 0 || m.timestamp_sample() > poses_[(pose_head_ + kPoseRing - 1) % kPoseRing].t_ns;
-  if (!finite || quat.norm() < kMinPoseNorm || m.frame() != msg::FRAME_WORLD_ENU || !newer) {
+  // push refuses a pose not newer than the newest.
+  if (!finite || quat.norm() < kMinPoseNorm || m.frame() != msg::FRAME_WORLD_ENU ||
+      !poses_.push(Pose{static_cast<TimeNs>(m.timestamp_sample()), quat.normalized(), Eigen::Vector3d(p[0], p[1], p[2])})) {
     ++counters_.bad_poses;
-    return;
   }
-  poses_[pose_head_] = Pose{static_cast<TimeNs>(m.timestamp_sample()), quat.normalized(), Eigen::Vector3d(p[0], p[1], p[2])};
-  pose_head_ = (pose_head_ + 1) % kPoseRing;
-  pose_count_ = std::min(pose_count_ + 1, kPoseRing);
-}
-
-bool RiverSegmentation::pose_at(TimeNs t, Pose& out) const {
-  if (pose_count_ == 0) return false;
-  const auto at = [&](std::size_t i) -> const Pose& {  // 0 = oldest
-    return poses_[(pose_head_ + kPoseRing - pose_count_ + i) % kPoseRing];
-  };
-  const Pose& oldest = at(0);
-  const Pose& newest = at(pose_count_ - 1);
-  if (t >= newest.t_ns) {
-    out = newest;
-    return t - newest.t_ns <= pose_max_gap_ns_;
-  }
-  if (t <= oldest.t_ns) {
-    out = oldest;
-    return oldest.t_ns - t <= pose_max_gap_ns_;
-  }
-  for (std::size_t i = pose_count_ - 1; i > 0; --i) {
-    const Pose& a = at(i - 1);
-    const Pose& b = at(i);
-    if (a.t_ns <= t && t <= b.t_ns) {
-      const double f = static_cast<double>(t - a.t_ns) / static_cast<double>(std::max<TimeNs>(b.t_ns - a.t_ns, 1));
-      out = Pose{t, a.q.slerp(f, b.q), a.p_m + f * (b.p_m - a.p_m)};
-      return b.t_ns - a.t_ns <= 2 * pose_max_gap_ns_;
-    }
-  }
-  return false;
 }
 
 void RiverSegmentation::on_info(const msg::CameraInfo& m) {

@@ -62,6 +62,7 @@
 #include <vector>
 
 #include "modules/river_segmentation/segmenter.hpp"
+#include "platform/geometry/pose_history.hpp"
 #include "platform/runtime/module.hpp"
 
 namespace rivermap::modules {
@@ -160,15 +161,11 @@ class RiverSegmentation final : public runtime::Module {
   const std::uint8_t* working_bgr() const { return work_.data(); }
 
  private:
-  struct Pose {
-    TimeNs t_ns;
-    Eigen::Quaterniond q;
-    Eigen::Vector3d p_m;
-  };
+  using Pose = geometry::TimedPose;
   void on_image(const msg::StereoImage& m);
   void on_pose(const msg::PoseEstimate& m);
   void on_info(const msg::CameraInfo& m);
-  bool pose_at(TimeNs t, Pose& out) const;
+  bool pose_at(TimeNs t, Pose& out) const { return poses_.at(t, pose_max_gap_ns_, out); }
   // Publishes an all-255 image of w x h (when it fits) with the given horizon.
   void publish_unevaluated(const msg::StereoImage& m, int w, int h, float row, float slope);
   void publish();
@@ -182,8 +179,7 @@ class RiverSegmentation final : public runtime::Module {
   SegmentStats stats_;
   Counters counters_;
   msg::RiverProbabilityImage out_;
-  std::array<Pose, kPoseRing> poses_{};
-  std::size_t pose_head_ = 0, pose_count_ = 0;  // ring: newest at head - 1
+  geometry::PoseHistory<kPoseRing> poses_;
   TimeNs pose_max_gap_ns_ = 0, period_ns_ = 0, next_due_ns_ = 0;
   bool started_ = false;
   // Calibration (from camera info).
