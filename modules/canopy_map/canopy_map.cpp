@@ -61,7 +61,8 @@ Status CanopyMap::configure(runtime::ModuleContext& ctx) {
   summary_.assign(canopy::CanopyGrid::kColumns, canopy::ColumnSummary{});
   points_.reserve(msg::POINT_CLOUD_MAX_POINTS);
   evict_ = [this](const canopy::CanopyGrid::Tile& t) {
-    publish(t, true);
+    // A failed publish is counted in publish_errors; the slot is reused anyway (the pool is fixed).
+    static_cast<void>(publish(t, true));
     ++counters_.tiles_evicted;
   };
 
@@ -135,8 +136,7 @@ void CanopyMap::on_cloud(const msg::PointCloud& m) {
 void CanopyMap::on_tick() {
   for (canopy::CanopyGrid::Tile& t : grid_.tiles()) {
     if (!t.active || !t.dirty) continue;
-    publish(t, false);
-    t.dirty = false;
+    if (publish(t, false)) t.dirty = false;  // a failed publish is retried on the next tick
   }
 }
 
@@ -163,15 +163,16 @@ void fill_canopy_tile(const canopy::CanopyGrid& grid, const canopy::CanopyGrid::
   }
 }
 
-void CanopyMap::publish(const canopy::CanopyGrid::Tile& t, bool evicted) {
+bool CanopyMap::publish(const canopy::CanopyGrid::Tile& t, bool evicted) {
   fill_canopy_tile(grid_, t, summary_, evicted, out_);
   if (Status st = pub_.publish(out_); !st) {
     ++counters_.publish_errors;
     ctx_->report_fault(runtime::Severity::kError, kFaultPublish, "canopy tile publish failed");
     fault_active_ = true;
-    return;
+    return false;
   }
   ++counters_.tiles_published;
+  return true;
 }
 
 }  // namespace rivermap::modules

@@ -127,6 +127,8 @@ class CanopyMap final : public runtime::Module {
     return {.name = "canopy_map", .thread = runtime::ThreadClass::kMapping, .memory_budget_bytes = kBudgetBytes};
   }
   Status configure(runtime::ModuleContext& ctx) override;
+  // Publishes every changed tile, so the log ends with the latest version of each.
+  void stop() override { on_tick(); }
 
   const Counters& counters() const { return counters_; }
   const canopy::CanopyGrid& grid() const { return grid_; }
@@ -136,7 +138,7 @@ class CanopyMap final : public runtime::Module {
  private:
   void on_cloud(const msg::PointCloud& m);
   void on_tick();
-  void publish(const canopy::CanopyGrid::Tile& t, bool evicted);
+  bool publish(const canopy::CanopyGrid::Tile& t, bool evicted);  // false: not published (counted, fault)
   void track_water();
 
   runtime::ModuleContext* ctx_ = nullptr;

@@ -414,7 +414,7 @@ void RiverMap::integrate(const msg::RiverProbabilityImage& m) {
           const std::optional<Eigen::Vector2d> uv = river_map::project_camera_point(cam_, p_cam);
           if (!uv) continue;
           const double u = std::floor(uv->x() + 0.5), v = std::floor(uv->y() + 0.5);
-          if (u < 0.0 || v < 0.0 || u >= w || v >= h) continue;
+          if (!(u >= 0.0 && v >= 0.0 && u < w && v < h)) continue;  // also NaN
           const std::uint8_t b = prob[static_cast<std::size_t>(v) * static_cast<std::size_t>(w) + static_cast<std::size_t>(u)];
           if (b == kNotEvaluated) continue;
           std::int16_t& c = row[gx - te * n];

@@ -219,7 +219,6 @@ class RiverMap final : public runtime::Module {
   // Pose ring and jump hold-off.
   geometry::PoseHistory<kPoseRing> poses_;
   TimeNs holdoff_until_ns_ = 0;
-  bool jumped_ = false;
   // Altimeter: latest accepted-finite sample.
   TimeNs alt_t_ns_ = 0;
   double alt_height_m_ = 0;

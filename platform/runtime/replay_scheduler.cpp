@@ -183,7 +183,8 @@ struct ReplayScheduler::Impl {
         void* m = sub.ring[sub.head];
         const std::uint64_t cpu0_ns = thread_cpu_ns();
         sub.handler(m);
-        sub.owner->health.record_cpu(thread_cpu_ns() - cpu0_ns);
+        const std::uint64_t cpu1_ns = thread_cpu_ns();
+        if (cpu1_ns >= cpu0_ns) sub.owner->health.record_cpu(cpu1_ns - cpu0_ns);
         sub.head = (sub.head + 1) % sub.ring.size();
         --sub.count;
         sub.owner->health.record_step(0);
@@ -194,7 +195,8 @@ struct ReplayScheduler::Impl {
         Timer& timer = *timers[e.index];
         const std::uint64_t cpu0_ns = thread_cpu_ns();
         timer.handler(e.t);
-        timer.owner->health.record_cpu(thread_cpu_ns() - cpu0_ns);
+        const std::uint64_t cpu1_ns = thread_cpu_ns();
+        if (cpu1_ns >= cpu0_ns) timer.owner->health.record_cpu(cpu1_ns - cpu0_ns);
         timer.owner->health.record_step(0);
         ++stats.steps;
         if (timers_running) push_event(e.t + timer.period_ns, EventKind::kTimer, e.index);

@@ -36,6 +36,21 @@ std::string json_number(double v) {
   return buf;
 }
 
+// Every file a run's products may hold: those of an earlier run go first, so
+// that what the directory holds is this run's (a part not made now is absent).
+constexpr const char* kProductFiles[] = {"river_map.png",     "river_map.pgw",     "river_map.geojson", "river_width.csv",
+                                         "centerline.geojson", "width.png",        "canopy_height.csv", "canopy_height.png",
+                                         "clearance.png",      "cloud.ply",        "map.bt",            "products.json"};
+
+Status remove_earlier_products(const std::string& dir) {
+  for (const char* name : kProductFiles) {
+    std::error_code ec;
+    fs::remove(fs::path(dir) / name, ec);
+    if (ec) return Status(ErrorCode::kIo, "cannot remove " + (fs::path(dir) / name).string() + ": " + ec.message());
+  }
+  return Status::ok();
+}
+
 bool any_observed(const std::vector<RiverTile>& tiles) {
   return std::any_of(tiles.begin(), tiles.end(), [](const RiverTile& t) {
     return std::any_of(t.cells.begin(), t.cells.end(), [](std::uint8_t v) { return v != 0; });
@@ -99,6 +114,7 @@ Result<RunProductsReport> write_run_products(const std::string& run_dir, const R
   if (!fs::is_directory(r.dir)) {
     return Status(ErrorCode::kIo, "cannot create the products directory " + r.dir + (ec ? ": " + ec.message() : ""));
   }
+  if (Status st = remove_earlier_products(r.dir); !st) return st;
 
   if (!options.input_mcap.empty()) {
     Result<std::optional<GeoAnchor>> a = find_anchor(options.input_mcap, outputs);

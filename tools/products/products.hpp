@@ -21,7 +21,8 @@
 // clouds), leaves that part out and products.json says why. Input errors
 // (a missing or corrupt outputs.mcap) and write errors (an unwritable
 // directory) are errors; every file is written atomically, so a file that
-// exists is complete.
+// exists is complete, and the product files of an earlier run in the same
+// directory are removed first, so every file there is this run's.
 #pragma once
 
 #include <optional>

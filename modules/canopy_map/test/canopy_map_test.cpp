@@ -154,6 +154,14 @@ TEST_F(CanopyMapTest, PublishesTheCanopyAndClearanceOfTheSceneOnThePeriod) {
   EXPECT_FALSE(health().fault_active);
 }
 
+TEST_F(CanopyMapTest, StopPublishesWhatChangedSinceTheLastPeriod) {
+  sweep_at({0.0, 0.0, 2.0});
+  ASSERT_EQ(counter_.count, 0u);  // before the first period
+  scheduler_->stop();             // the end of the run: the last version goes out
+  EXPECT_GT(counter_.count, 0u);
+  EXPECT_EQ(cell(-3.25, 2.25).state, msg::CANOPY_CELL_OCCUPIED);
+}
+
 TEST_F(CanopyMapTest, ATileLeavingTheWorkingAreaIsPublishedOnceAndItsSlotReused) {
   sweep_at({0.0, 0.0, 2.0});
   wait(2 * kNsPerSecond);

@@ -4,6 +4,7 @@
 // ground-truth poses and the altimeter, graded as `rivermap eval` grades a run:
 // map IoU and bank error against rt/gt/river_centerline, then the width
 // product against the true widths.
+#include <cstdlib>
 #include <gtest/gtest.h>
 #include <unistd.h>
 
@@ -37,7 +38,9 @@ struct TileSink final : runtime::OutputSink {
 };
 
 TEST(SimRiverMap, TrueMasksGiveAnAccurateMapAndWidth) {
-  const std::string path = "/tmp/rivermap_river_map_sim_" + std::to_string(::getpid()) + ".mcap";
+  const char* tmp = std::getenv("TMPDIR");
+  const std::string path =
+      std::string(tmp != nullptr ? tmp : "/tmp") + "/rivermap_river_map_sim_" + std::to_string(::getpid()) + ".mcap";
   ASSERT_TRUE(sim::simulate(sim::SimOptions{.mission = sim::Mission::kSmoke, .seed = kSeed,
                                             .duration_limit_s = kDuration_s, .camera_rate_hz = kCameraRate_hz},
                             path, nullptr)

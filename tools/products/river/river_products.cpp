@@ -428,7 +428,7 @@ Result<std::vector<RiverTile>> read_latest_river_tiles(const std::string& path) 
     }
     const std::size_t n = m.size_cells();
     if (n == 0 || m.cells().size() != n * n || !(m.resolution_m() > 0.0f) || !std::isfinite(m.resolution_m()) ||
-        !(m.log_odds_scale() > 0.0f) || !std::isfinite(m.origin_east_m()) || !std::isfinite(m.origin_north_m())) {
+        !(m.log_odds_scale() > 0.0f) || !std::isfinite(m.log_odds_scale()) || !std::isfinite(m.origin_east_m()) || !std::isfinite(m.origin_north_m())) {
       return Status(ErrorCode::kCorrupt, path + ": a river tile with inconsistent size, resolution or origin");
     }
     const auto key = std::make_pair(m.tile_east(), m.tile_north());
