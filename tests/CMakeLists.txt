@@ -22,7 +22,8 @@ add_dependencies(default_mission_test rivermap)
 # `rivermap run` / `rivermap products`: the mission products and their bad inputs (fixture).
 rivermap_test(products_cli_test HEAVY SOURCES cli/products_cli_test.cpp PROPERTIES TIMEOUT 600 FIXTURES_REQUIRED cli_mission)
 target_compile_definitions(products_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
-                                                     RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}")
+                                                     RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}"
+                                                     RIVERMAP_SHARED_RUN_DIR="${CMAKE_BINARY_DIR}/test-data/mission_run")
 add_dependencies(products_cli_test rivermap)
 
 # `rivermap safe-velocity` against the detection-confidence library (no fixture).
@@ -66,12 +67,12 @@ target_compile_definitions(segment_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_
 add_dependencies(segment_cli_test rivermap)
 
 # `rivermap report` on a run of the fixture mission (the run is shared by the
-# tests under a lock in build/test-data/report_cli), its exit codes, and the
+# tests under a lock in build/test-data/mission_run, with products_cli_test), its exit codes, and the
 # page in headless Chromium (skipped without chromium on PATH).
 rivermap_test(report_cli_test HEAVY SOURCES cli/report_cli_test.cpp DEPS ${OpenCV_LIBS}
               PROPERTIES TIMEOUT 300 FIXTURES_REQUIRED cli_mission)
 target_include_directories(report_cli_test SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_compile_definitions(report_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
                                                    RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}"
-                                                   RIVERMAP_REPORT_TEST_DIR="${CMAKE_BINARY_DIR}/test-data/report_cli")
+                                                   RIVERMAP_REPORT_TEST_DIR="${CMAKE_BINARY_DIR}/test-data/mission_run")
 add_dependencies(report_cli_test rivermap)

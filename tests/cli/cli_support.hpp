@@ -2,13 +2,18 @@
 // rivermap binary) with its output captured.
 #pragma once
 
+#include <fcntl.h>
 #include <gtest/gtest.h>
+#include <sys/file.h>
+#include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
 #include <array>
 #include <cstdio>
 #include <cstdlib>
+#include <fstream>
+#include <sstream>
 #include <string>
 
 namespace rivermap::test {
@@ -37,6 +42,46 @@ inline std::string temp_dir(const std::string& tag) {
   const std::string d = std::string(base != nullptr ? base : "/tmp") + "/rivermap_" + tag + "_" + std::to_string(::getpid());
   EXPECT_EQ(std::system(("mkdir -p '" + d + "'").c_str()), 0) << d;
   return d;
+}
+
+// "mtime:size" of a file, "none" when absent.
+inline std::string file_stamp(const std::string& path) {
+  struct stat st {};
+  if (::stat(path.c_str(), &st) != 0) return "none";
+  return std::to_string(st.st_mtim.tv_sec) + "." + std::to_string(st.st_mtim.tv_nsec) + ":" + std::to_string(st.st_size);
+}
+
+// The run directory of `CLI run MISSION --no-dds` (products included), made
+// once under a lock in base_dir and reused by every test process while the
+// binary and the mission are unchanged; "" (with a failure recorded) when the
+// run failed. Each ctest test is its own process: without it every test
+// would replay the mission again.
+inline std::string shared_mission_run(const std::string& base_dir, const std::string& cli, const std::string& mission) {
+  EXPECT_EQ(std::system(("mkdir -p '" + base_dir + "'").c_str()), 0);
+  const int lock = ::open((base_dir + "/.lock").c_str(), O_CREAT | O_RDWR | O_CLOEXEC, 0644);
+  EXPECT_GE(lock, 0);
+  if (lock >= 0) {
+    EXPECT_EQ(::flock(lock, LOCK_EX), 0);
+  }
+  const std::string run = base_dir + "/run";
+  const std::string stamp = file_stamp(cli) + " " + file_stamp(mission);
+  std::ifstream old(base_dir + "/stamp");
+  std::stringstream have;
+  have << old.rdbuf();
+  struct stat st {};
+  std::string result = run;
+  if (have.str() != stamp || ::stat((run + "/summary.json").c_str(), &st) != 0) {
+    static_cast<void>(std::system(("rm -rf '" + run + "' '" + base_dir + "/stamp'").c_str()));
+    const CliRun r = run_command("'" + cli + "' run '" + mission + "' --out '" + run + "' --no-dds");
+    EXPECT_EQ(r.code, 0) << r.out;
+    if (r.code == 0) {
+      std::ofstream(base_dir + "/stamp", std::ios::trunc) << stamp;
+    } else {
+      result.clear();
+    }
+  }
+  if (lock >= 0) static_cast<void>(::close(lock));  // releases the lock
+  return result;
 }
 
 }  // namespace rivermap::test

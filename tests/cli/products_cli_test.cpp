@@ -34,14 +34,9 @@ const char* const kRiverFiles[] = {"river_map.png", "river_map.pgw", "river_map.
                                    "river_width.csv", "centerline.geojson", "width.png"};
 const char* const kCanopyFiles[] = {"canopy_height.csv", "canopy_height.png", "clearance.png", "cloud.ply", "map.bt"};
 
-// One full run shared by the tests (the replay takes most of the time).
+// One full run shared by the tests and with report_cli_test (the replay takes most of the time).
 const std::string& full_run() {
-  static const std::string dir = [] {
-    const std::string d = tmpdir() + "/full";
-    const CliRun r = rivermap("run " + kMission + " --no-dds --out '" + d + "'");
-    EXPECT_EQ(r.code, 0) << r.out;
-    return d;
-  }();
+  static const std::string dir = test::shared_mission_run(RIVERMAP_SHARED_RUN_DIR, RIVERMAP_CLI_PATH, RIVERMAP_TEST_MISSION);
   return dir;
 }
 
@@ -76,6 +71,8 @@ TEST(Products, WithoutAGpsFixTheProductsStayInTheLocalFrameAndSaySo) {
   fs::create_directories(d);
   fs::copy_file(full_run() + "/outputs.mcap", d + "/outputs.mcap");
   fs::copy_file(full_run() + "/summary.json", d + "/summary.json");
+  fs::copy(full_run() + "/products", d + "/products");  // an earlier run's products, map.bt among them
+  ASSERT_TRUE(fs::exists(d + "/products/map.bt"));
   const CliRun r = rivermap("products '" + d + "' --input '" + d + "/outputs.mcap' --no-octree");
   ASSERT_EQ(r.code, 0) << r.out;
   EXPECT_NE(r.out.find("local ENU, no GPS fix"), std::string::npos) << r.out;
@@ -83,7 +80,7 @@ TEST(Products, WithoutAGpsFixTheProductsStayInTheLocalFrameAndSaySo) {
   EXPECT_NE(j.find("\"crs\": \"local\""), std::string::npos) << j;
   EXPECT_NE(j.find("\"anchor\": null"), std::string::npos) << j;
   EXPECT_NE(read(d + "/products/river_map.geojson").find("\"local\""), std::string::npos);
-  EXPECT_FALSE(fs::exists(d + "/products/map.bt"));
+  EXPECT_FALSE(fs::exists(d + "/products/map.bt"));  // not made this time: the earlier one is gone
 }
 
 TEST(Products, WithoutCameraFramesThereIsNoRiverMapAndTheRunSaysWhy) {

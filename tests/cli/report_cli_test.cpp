@@ -51,37 +51,7 @@ std::string slurp(const std::string& path) {
   return s.str();
 }
 
-std::string mtime_of(const std::string& path) {
-  struct stat st {};
-  if (::stat(path.c_str(), &st) != 0) return "none";
-  return std::to_string(st.st_mtim.tv_sec) + "." + std::to_string(st.st_mtim.tv_nsec) + ":" + std::to_string(st.st_size);
-}
-
-// The run directory of `rivermap run MISSION --no-dds`; "" (with a failure
-// recorded) when the run failed.
-std::string shared_run() {
-  EXPECT_EQ(std::system(("mkdir -p '" + kSharedRun + "'").c_str()), 0);
-  const int lock = ::open((kSharedRun + ".lock").c_str(), O_CREAT | O_RDWR | O_CLOEXEC, 0644);
-  EXPECT_GE(lock, 0);
-  if (lock >= 0) {
-    EXPECT_EQ(::flock(lock, LOCK_EX), 0);
-  }
-  const std::string run = kSharedRun + "/run";
-  const std::string stamp = mtime_of(RIVERMAP_CLI_PATH) + " " + mtime_of(kMission);
-  std::string result = run;
-  if (slurp(kSharedRun + "/stamp") != stamp || !exists(run + "/summary.json")) {
-    static_cast<void>(std::system(("rm -rf '" + run + "' '" + kSharedRun + "/stamp'").c_str()));
-    const CliRun r = rivermap("run '" + kMission + "' --out '" + run + "' --no-dds");
-    EXPECT_EQ(r.code, 0) << r.out;
-    if (r.code == 0) {
-      std::ofstream(kSharedRun + "/stamp", std::ios::trunc) << stamp;
-    } else {
-      result.clear();
-    }
-  }
-  if (lock >= 0) static_cast<void>(::close(lock));  // releases the lock
-  return result;
-}
+std::string shared_run() { return rivermap::test::shared_mission_run(kSharedRun, RIVERMAP_CLI_PATH, kMission); }
 
 // The relative src="..." of every <img>.
 std::vector<std::string> image_sources(const std::string& html) {
