@@ -51,7 +51,11 @@ Status CanopyMap::configure(runtime::ModuleContext& ctx) {
                                           " bins (canopy_map.max_height_m, z_resolution_m) do not fit the " +
                                           std::to_string(kBudgetBytes / 2) + "-byte pool budget");
   }
-  if (!grid_.configure(g)) return Status(ErrorCode::kConfig, "canopy_map: grid parameters are inconsistent");
+  // The spec's ranges hold every other key; what is left is the quantized log-odds range.
+  if (!grid_.configure(g)) {
+    return Status(ErrorCode::kConfig,
+                  "canopy_map.min_log_odds / canopy_map.max_log_odds: outside the grid's byte range of log-odds");
+  }
   grid_.set_water_level(cfg->get_double("water_level_m"));
   water_min_samples_ = static_cast<std::uint64_t>(cfg->get_int("water_min_samples"));
   water_quantile_ = cfg->get_double("water_quantile");

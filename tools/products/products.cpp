@@ -134,20 +134,28 @@ Result<RunProductsReport> write_run_products(const std::string& run_dir, const R
     in.tiles = std::move(*tiles);
     in.anchor = r.anchor;
     Result<RiverProductsSummary> s = write_river_products(in, r.dir);
-    if (!s) return s.status();
-    r.files.insert(r.files.end(), s->files.begin(), s->files.end());
-    r.river = std::move(*s);
+    if (!s && s.status().code() == ErrorCode::kInvalidArgument) {
+      r.river_missing = s.status().message();  // e.g. a map too large to mosaic: the canopy part still goes ahead
+    } else if (!s) {
+      return s.status();
+    } else {
+      r.files.insert(r.files.end(), s->files.begin(), s->files.end());
+      r.river = std::move(*s);
+    }
   }
 
   CanopyProductOptions copt;
   copt.write_cloud = options.write_cloud;
   copt.write_octree = options.write_octree;
   Result<CanopyProductReport> c = write_canopy_products(outputs, r.dir, copt);
-  if (!c) return c.status();
-  r.files.insert(r.files.end(), c->files.begin(), c->files.end());
-  if (c->tiles == 0 && c->clouds == 0) {
+  if (!c && c.status().code() == ErrorCode::kInvalidArgument) {
+    r.canopy_missing = c.status().message();
+  } else if (!c) {
+    return c.status();
+  } else if (c->tiles == 0 && c->clouds == 0) {
     r.canopy_missing = "no rt/maps/canopy_tile and no rt/perception/registered_cloud in the run's outputs";
   } else {
+    r.files.insert(r.files.end(), c->files.begin(), c->files.end());
     c->raster = {};  // the report keeps the counts, not the grid
     r.canopy = std::move(*c);
   }

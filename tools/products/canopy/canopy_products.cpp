@@ -144,9 +144,23 @@ double CanopyMosaic::water_level_m() const {
   return v[v.size() / 2];
 }
 
+std::uint64_t CanopyMosaic::raster_cells() const {
+  if (tiles_.empty()) return 0;
+  std::int64_t e0 = std::numeric_limits<std::int64_t>::max(), n0 = e0;
+  std::int64_t e1 = std::numeric_limits<std::int64_t>::min(), n1 = e1;
+  for (const auto& [key, cells] : tiles_) {
+    e0 = std::min<std::int64_t>(e0, key.first), e1 = std::max<std::int64_t>(e1, key.first);
+    n0 = std::min<std::int64_t>(n0, key.second), n1 = std::max<std::int64_t>(n1, key.second);
+  }
+  const auto side = [](std::int64_t lo, std::int64_t hi) {
+    return static_cast<std::uint64_t>(hi - lo + 1) * msg::CANOPY_TILE_SIZE_CELLS;
+  };
+  return side(e0, e1) * side(n0, n1);
+}
+
 CanopyRaster CanopyMosaic::raster() const {
   CanopyRaster r;
-  if (tiles_.empty()) return r;
+  if (tiles_.empty() || raster_cells() > kMaxRasterCells) return r;
   std::int32_t e0 = std::numeric_limits<std::int32_t>::max(), n0 = e0;
   std::int32_t e1 = std::numeric_limits<std::int32_t>::min(), n1 = e1;
   for (const auto& [key, cells] : tiles_) {
@@ -487,6 +501,11 @@ Result<CanopyProductReport> write_canopy_products(const std::string& outputs_mca
     rep.recomputed = true;
   }
   rep.tiles = mosaic.tiles();
+  if (mosaic.raster_cells() > CanopyMosaic::kMaxRasterCells) {
+    return Status(ErrorCode::kInvalidArgument, "the canopy map spans " + std::to_string(mosaic.raster_cells()) +
+                                                   " cells, more than " + std::to_string(CanopyMosaic::kMaxRasterCells) +
+                                                   " (tiles far apart: a diverged pose?)");
+  }
   rep.raster = mosaic.raster();
   rep.cells_observed = rep.raster.cells_observed();
 

@@ -85,8 +85,14 @@ class CanopyMosaic {
   void add(const msg::CanopyMapTile& tile);
   std::size_t tiles() const { return tiles_.size(); }
   std::size_t versions() const { return versions_; }
-  // The bounding raster of every tile (empty when there is none). Tiles of
-  // another resolution than the first are ignored (counted in skipped()).
+  // Rasters beyond this are refused: 13 B a cell, so 1 GiB of raster (the
+  // 2 km mission needs about 1e7).
+  static constexpr std::uint64_t kMaxRasterCells = 80'000'000;
+  // Cells of the bounding raster of every tile.
+  std::uint64_t raster_cells() const;
+  // The bounding raster of every tile (empty when there is none, or beyond
+  // kMaxRasterCells). Tiles of another resolution than the first are ignored
+  // (counted in skipped()).
   CanopyRaster raster() const;
   std::size_t skipped() const { return skipped_; }
   // Median water level [m, world z] of the versions added; 0 without any.

@@ -231,6 +231,17 @@ TEST_F(CanopyProductsTest, TheTruthGridIsReadFromTheInputRecording) {
   EXPECT_EQ(read_truth_canopy_grid((dir_ / "missing.mcap").string()).status().code() == ErrorCode::kOk, false);
 }
 
+TEST(CanopyMosaic, TilesFarApartAreRefusedNotAllocated) {
+  CanopyMosaic m;
+  m.add(empty_tile(0, 0));
+  m.add(empty_tile(1, 1));
+  EXPECT_EQ(m.raster_cells(), 4u * msg::CANOPY_TILE_SIZE_CELLS * msg::CANOPY_TILE_SIZE_CELLS);
+  EXPECT_EQ(m.raster().width_cells, 2u * msg::CANOPY_TILE_SIZE_CELLS);
+  m.add(empty_tile(-2'000'000'000, 2'000'000'000));  // a diverged pose: far beyond any mission
+  EXPECT_GT(m.raster_cells(), CanopyMosaic::kMaxRasterCells);
+  EXPECT_EQ(m.raster().width_cells, 0u);
+}
+
 TEST_F(CanopyProductsTest, AnUnwritableDirectoryIsAnErrorAndLeavesNoPartialFile) {
   write_cloud({0, 0, 2}, {point(5.0f, 0.0f, 2.0f)});
   ASSERT_TRUE(writer_.close().is_ok());
