@@ -13,7 +13,6 @@
 #include <algorithm>
 #include <cstdlib>
 #include <fstream>
-#include <regex>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -55,10 +54,15 @@ std::string shared_run() { return rivermap::test::shared_mission_run(kSharedRun,
 
 // The relative src="..." of every <img>.
 std::vector<std::string> image_sources(const std::string& html) {
+  // A plain scan: std::regex trips GCC 12's -Wmaybe-uninitialized at -O1 (the sanitizer presets).
   std::vector<std::string> out;
-  const std::regex img("<img src=\"([^\"]+)\"");
-  for (auto it = std::sregex_iterator(html.begin(), html.end(), img); it != std::sregex_iterator(); ++it) {
-    out.push_back((*it)[1].str());
+  const std::string open = "<img src=\"";
+  for (std::size_t at = html.find(open); at != std::string::npos; at = html.find(open, at)) {
+    at += open.size();
+    const std::size_t end = html.find('"', at);
+    if (end == std::string::npos) break;
+    out.push_back(html.substr(at, end - at));
+    at = end;
   }
   return out;
 }
