@@ -210,7 +210,11 @@ TEST(Cli, RecordCapturesLiveTopicsFromARun) {
                           "' >/dev/null 2>&1 &";
   ASSERT_EQ(std::system(cmd.c_str()), 0);
   ::sleep(2);  // let the recorder discover
-  const CliRun r = rivermap("run --no-products " + kMission + " --speed 10 --out '" + tmpdir() + "/i'");
+  // The watchdog alone: its health is what is recorded, and the whole graph's
+  // configure under TSan on two cores outlasted the recorder's 8 s.
+  write_file(tmpdir() + "/watchdog.yaml", "graph:\n  modules: [sensor_watchdog]\n");
+  const CliRun r = rivermap("run --no-products " + kMission + " --config '" + tmpdir() + "/watchdog.yaml' --speed 10 --out '" +
+                            tmpdir() + "/i'");
   ASSERT_EQ(r.code, 0) << r.out;
   ::sleep(5);  // the recorder stops itself at 8 s
   const CliRun info = rivermap("info '" + rec + "'");

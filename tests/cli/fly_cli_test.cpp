@@ -94,7 +94,14 @@ TEST(FlyCli, DriversFeedTheModulesOverDds) {
   // ~160 scans in 4 s at 40 Hz reach the registration, which publishes a cloud per scan.
   const long scans = json_number(module_entry(json, "laser_registration"), "\"steps\": ");
   EXPECT_GE(scans, 100) << json;
-  EXPECT_GE(json_number(json, "\"rt/perception/registered_cloud\": "), 80) << json;
+  // Under TSan on two cores the eight module threads cannot all keep up at
+  // 1x and the recorder loses some best-effort clouds (54 of ~160 seen).
+#ifdef RIVERMAP_SANITIZED
+  constexpr long kMinClouds = 40;
+#else
+  constexpr long kMinClouds = 80;
+#endif
+  EXPECT_GE(json_number(json, "\"rt/perception/registered_cloud\": "), kMinClouds) << json;
   EXPECT_GE(json_number(json, "\"rt/safety/velocity_limits\": "), 20) << json;
   // The drivers' notes: scans from the laser, edges and sync pulses from the encoder.
   EXPECT_NE(json.find("laser scip+tcp://127.0.0.1:"), std::string::npos) << json;
