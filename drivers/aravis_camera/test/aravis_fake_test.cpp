@@ -419,7 +419,9 @@ TEST_F(FakeGv, FramesArriveAtTheConfiguredRate) {
   const Kept& a = rig.kept[first];
   const Kept& b = rig.kept.back();
   const double rate = static_cast<double>(b.seq - a.seq) / (static_cast<double>(b.sample - a.sample) / 1e9);
-  EXPECT_NEAR(rate, 20.0, 20.0 * 0.05 * kSlack) << "rate from the stamps";
+  // The fake's frame clock is a GLib timer on a loaded two-core machine: the
+  // same 10 % as the count (a fresh-clone CI saw 18.99 Hz beside other tests).
+  EXPECT_NEAR(rate, 20.0, 20.0 * 0.10 * kSlack) << "rate from the stamps";
   for (const Kept& k : rig.kept) {
     EXPECT_EQ(k.width, kFakeSide);
     EXPECT_EQ(k.height, kFakeSide);
