@@ -43,7 +43,7 @@ Status RiverMap::configure(runtime::ModuleContext& ctx) {
   max_turn_rate_rad_s_ = cfg->get_double("max_turn_rate_rad_s");
   holdoff_ns_ = seconds_to_ns(cfg->get_double("jump_holdoff_s"));
   pose_max_gap_ns_ = seconds_to_ns(cfg->get_double("pose_max_gap_s"));
-  period_ns_ = seconds_to_ns(1.0 / cfg->get_double("rate_hz"));
+  rate_.set_period(seconds_to_ns(1.0 / cfg->get_double("rate_hz")));
   const TimeNs publish_period_ns = seconds_to_ns(cfg->get_double("publish_period_s"));
 
   const double tile_m = tile_cells_ * resolution_m_;
@@ -325,13 +325,10 @@ std::optional<double> RiverMap::log_odds_at(double east_m, double north_m) const
 void RiverMap::on_probability(const msg::RiverProbabilityImage& m) {
   ++counters_.images;
   const TimeNs t = static_cast<TimeNs>(m.timestamp_sample());
-  if (started_ && t < next_due_ns_) {
+  if (!rate_.take(t)) {
     ++counters_.skipped;
     return;
   }
-  // Keep the phase; restart after a gap.
-  next_due_ns_ = started_ && t - next_due_ns_ < period_ns_ ? next_due_ns_ + period_ns_ : t + period_ns_;
-  started_ = true;
   ++counters_.processed;
   if (have_pending_) {  // its pose never came: integrate it with the newest pose (within the gap)
     have_pending_ = false;

@@ -85,6 +85,7 @@
 #include "modules/river_map/water_projection.hpp"
 #include "platform/geometry/pose_history.hpp"
 #include "platform/runtime/module.hpp"
+#include "platform/runtime/rate_gate.hpp"
 
 namespace rivermap::modules {
 
@@ -214,8 +215,8 @@ class RiverMap final : public runtime::Module {
   double max_speed_m_s_ = 20, max_turn_rate_rad_s_ = 6, log_odds_scale_ = 0;
   bool use_altimeter_ = true;
   int tile_cells_ = 256;
-  TimeNs pose_max_gap_ns_ = 0, period_ns_ = 0, next_due_ns_ = 0, altimeter_max_age_ns_ = 0, holdoff_ns_ = 0;
-  bool started_ = false;
+  TimeNs pose_max_gap_ns_ = 0, altimeter_max_age_ns_ = 0, holdoff_ns_ = 0;
+  runtime::RateGate rate_;
   // Pose ring and jump hold-off.
   geometry::PoseHistory<kPoseRing> poses_;
   TimeNs holdoff_until_ns_ = 0;

@@ -59,7 +59,7 @@ Status RiverSegmentation::configure(runtime::ModuleContext& ctx) {
   dark_dn_ = cfg->get_double("dark_mean_dn");
   saturated_dn_ = cfg->get_double("saturated_mean_dn");
   pose_max_gap_ns_ = seconds_to_ns(cfg->get_double("pose_max_gap_s"));
-  period_ns_ = seconds_to_ns(1.0 / cfg->get_double("rate_hz"));
+  rate_.set_period(seconds_to_ns(1.0 / cfg->get_double("rate_hz")));
   // OpenCV's worker threads would run outside the static thread table and
   // allocate there: all its work stays on the perception thread.
   cv::setNumThreads(0);
@@ -178,13 +178,10 @@ void RiverSegmentation::publish_unevaluated(const msg::StereoImage& m, int w, in
 void RiverSegmentation::on_image(const msg::StereoImage& m) {
   ++counters_.images;
   const TimeNs t = static_cast<TimeNs>(m.timestamp_sample());
-  if (started_ && t < next_due_ns_) {
+  if (!rate_.take(t)) {
     ++counters_.skipped;
     return;
   }
-  // Keep the phase (2 Hz from 5 Hz frames alternates 2 and 3 frames apart); restart after a gap.
-  next_due_ns_ = started_ && t - next_due_ns_ < period_ns_ ? next_due_ns_ + period_ns_ : t + period_ns_;
-  started_ = true;
   ++counters_.processed;
   const msg::ImagePlane& plane = m.left();
   const int w = plane.width_px(), h = plane.height_px();

@@ -64,6 +64,7 @@
 #include "modules/river_segmentation/segmenter.hpp"
 #include "platform/geometry/pose_history.hpp"
 #include "platform/runtime/module.hpp"
+#include "platform/runtime/rate_gate.hpp"
 
 namespace rivermap::modules {
 
@@ -180,8 +181,8 @@ class RiverSegmentation final : public runtime::Module {
   Counters counters_;
   msg::RiverProbabilityImage out_;
   geometry::PoseHistory<kPoseRing> poses_;
-  TimeNs pose_max_gap_ns_ = 0, period_ns_ = 0, next_due_ns_ = 0;
-  bool started_ = false;
+  TimeNs pose_max_gap_ns_ = 0;
+  runtime::RateGate rate_;
   // Calibration (from camera info).
   bool have_info_ = false;
   int cam_w_ = 0, cam_h_ = 0;
