@@ -13,26 +13,29 @@ set(GEN_DIR ${CMAKE_BINARY_DIR}/generated/msg)
 file(MAKE_DIRECTORY ${GEN_DIR})
 
 set(gen_sources)
+set(gen_outputs)
 set(idl_paths)
 foreach(name IN LISTS RIVERMAP_IDL_FILES)
-  set(idl ${CMAKE_CURRENT_SOURCE_DIR}/msg/${name}.idl)
-  list(APPEND idl_paths ${idl})
+  list(APPEND idl_paths ${CMAKE_CURRENT_SOURCE_DIR}/msg/${name}.idl)
   set(outs ${GEN_DIR}/${name}.h ${GEN_DIR}/${name}.cxx)
   if(NOT name IN_LIST RIVERMAP_IDL_NO_TOPIC)
     list(APPEND outs ${GEN_DIR}/${name}PubSubTypes.h ${GEN_DIR}/${name}PubSubTypes.cxx)
   endif()
-  add_custom_command(
-    OUTPUT ${outs}
-    COMMAND ${FASTDDSGEN} -typeros2 -replace -I ${CMAKE_CURRENT_SOURCE_DIR}/msg -d ${GEN_DIR} ${idl}
-    DEPENDS ${idl}
-    COMMENT "fastddsgen ${name}.idl"
-    VERBATIM)
+  list(APPEND gen_outputs ${outs})
   foreach(o IN LISTS outs)
     if(o MATCHES "\\.cxx$")
       list(APPEND gen_sources ${o})
     endif()
   endforeach()
 endforeach()
+# One fastddsgen run for every file: each run is a JVM start of ~3 s, and the
+# files include each other anyway.
+add_custom_command(
+  OUTPUT ${gen_outputs}
+  COMMAND ${FASTDDSGEN} -typeros2 -replace -I ${CMAKE_CURRENT_SOURCE_DIR}/msg -d ${GEN_DIR} ${idl_paths}
+  DEPENDS ${idl_paths}
+  COMMENT "fastddsgen: ${RIVERMAP_IDL_FILES}"
+  VERBATIM)
 
 # Embedded schema text, one string per IDL file with includes inlined and
 # preprocessor lines dropped, so each schema stands alone.
