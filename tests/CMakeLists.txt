@@ -6,11 +6,17 @@ add_test(NAME cli_mission_fixture
          COMMAND rivermap sim --mission smoke --seed 3 --duration 20 --camera-rate 1 --out ${RIVERMAP_TEST_MISSION})
 set_tests_properties(cli_mission_fixture PROPERTIES FIXTURES_SETUP cli_mission TIMEOUT 600 COST 2000)
 
-rivermap_test(cli_test THREADED SOURCES cli/cli_test.cpp DEPS rivermap_core
+# The deterministic replays and exit codes (cli_test), and the threaded runs:
+# the realtime runtime and the live recorder (cli_threads_test, the tsan preset's).
+rivermap_test(cli_test SOURCES cli/cli_test.cpp DEPS rivermap_core
               PROPERTIES TIMEOUT 600 FIXTURES_REQUIRED cli_mission)
-target_compile_definitions(cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
-                                            RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}")
-add_dependencies(cli_test rivermap)
+rivermap_test(cli_threads_test THREADED SOURCES cli/cli_threads_test.cpp DEPS rivermap_core
+              PROPERTIES TIMEOUT 600 FIXTURES_REQUIRED cli_mission)
+foreach(t cli_test cli_threads_test)
+  target_compile_definitions(${t} PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
+                                          RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}")
+  add_dependencies(${t} rivermap)
+endforeach()
 
 # The default mission is generated once into build/test-cache (shared by the
 # presets) and replayed; generating it takes minutes.

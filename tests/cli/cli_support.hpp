@@ -44,6 +44,34 @@ inline std::string temp_dir(const std::string& tag) {
   return d;
 }
 
+// A whole file as bytes ("" when it cannot be read).
+inline std::string slurp(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  std::ostringstream s;
+  s << f.rdbuf();
+  return s.str();
+}
+
+inline void write_file(const std::string& path, const std::string& content) {
+  std::ofstream f(path, std::ios::binary | std::ios::trunc);
+  f << content;
+  EXPECT_TRUE(f.good()) << path;
+}
+
+// The integer after the first `key` in a summary.json text; -1 when absent.
+inline long json_number(const std::string& json, const std::string& key) {
+  const std::size_t at = json.find(key);
+  if (at == std::string::npos) return -1;
+  return std::stol(json.substr(at + key.size()));
+}
+
+// A module's entry of summary.json ("" when it is not there).
+inline std::string module_entry(const std::string& json, const std::string& name) {
+  const std::size_t at = json.find("{\"name\": \"" + name + "\"");
+  if (at == std::string::npos) return "";
+  return json.substr(at, json.find('}', at) - at);
+}
+
 // "mtime:size" of a file, "none" when absent.
 inline std::string file_stamp(const std::string& path) {
   struct stat st {};

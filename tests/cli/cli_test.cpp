@@ -1,5 +1,6 @@
 // End-to-end tests of the rivermap binary on the 20 s fixture mission, and an
-// exit code for each kind of bad input (the default mission: default_mission_test).
+// exit code for each kind of bad input (the default mission:
+// default_mission_test; the realtime runtime and the recorder: cli_threads_test).
 #include <gtest/gtest.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -29,10 +30,7 @@ CliRun rivermap(const std::string& args, const std::string& cache_dir = tmpdir()
   return rivermap::test::run_command("RIVERMAP_CACHE_DIR='" + cache_dir + "' " RIVERMAP_CLI_PATH " " + args);
 }
 
-void write_file(const std::string& path, const std::string& content) {
-  std::ofstream f(path, std::ios::binary | std::ios::trunc);
-  f << content;
-}
+using rivermap::test::write_file;
 
 // The 20 s smoke slice the cli_mission_fixture test generated.
 const std::string kMission = std::string("'") + RIVERMAP_TEST_MISSION + "'";
@@ -154,72 +152,6 @@ TEST(Cli, UsageErrors) {
     EXPECT_EQ(h.code, 0) << cmd;
     EXPECT_NE(h.out.find("usage: rivermap"), std::string::npos) << cmd;
   }
-}
-
-long json_number(const std::string& json, const std::string& key) {
-  const std::size_t at = json.find(key);
-  if (at == std::string::npos) return -1;
-  return std::stol(json.substr(at + key.size()));
-}
-
-std::string slurp(const std::string& path) {
-  std::ifstream f(path);
-  return std::string((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
-}
-
-TEST(Cli, RealtimeRunsTheModulesOnTheirThreadsOverDds) {
-  // What the deterministic replay delivers from this file is the reference.
-  ASSERT_EQ(rivermap("run --no-products " + kMission + " --no-dds --out '" + tmpdir() + "/ref'").code, 0);
-  const long expected = json_number(slurp(tmpdir() + "/ref/summary.json"), "\"inputs_delivered\": ");
-  ASSERT_GT(expected, 4000);
-  const CliRun r = rivermap("run --no-products " + kMission + " --realtime --out '" + tmpdir() + "/rt'");
-  ASSERT_EQ(r.code, 0) << r.out;
-  EXPECT_NE(r.out.find("mode:     realtime (not deterministic)"), std::string::npos) << r.out;
-  const std::string json = slurp(tmpdir() + "/rt/summary.json");
-  EXPECT_NE(json.find("\"mode\": \"realtime\""), std::string::npos) << json;
-  // The player put every input the watchdog consumes on DDS...
-  EXPECT_EQ(json_number(json, "\"inputs_delivered\": "), expected) << json;
-  EXPECT_NE(json.find("rt/system/health"), std::string::npos) << json;
-  // ...and the watchdog, on its thread, stepped once per message it takes
-  // (laser, encoder, IMU, GPS, altimeter) plus its 10 Hz checks over ~21.5 s,
-  // as in the deterministic replay. Best-effort sensor topics may lose a few
-  // samples on a loaded machine (sanitizers).
-  const std::string watchdog = "\"sensor_watchdog\", \"state\": \"stopped\", \"steps\": ";
-  const long ref_steps = json_number(slurp(tmpdir() + "/ref/summary.json"), watchdog);
-  ASSERT_GT(ref_steps, 4000);
-  const long steps = json_number(json, watchdog);
-  // On a loaded machine (a sanitizer; other tests or a render on the two
-  // cores) the watchdog's thread falls behind at 1x and its bounded queue
-  // drops: every message is still accounted for, as a step or a counted drop.
-  const long dropped = json_number(json.substr(json.find(watchdog)), "\"dropped\": ");
-  ASSERT_GE(dropped, 0) << json;
-  const long accounted = steps + dropped;
-#ifndef RIVERMAP_SANITIZED
-  EXPECT_LE(dropped, ref_steps / 10) << json;  // release: the queue keeps up but for a burst
-#endif
-  EXPECT_GE(accounted, ref_steps * 98 / 100) << json;
-  EXPECT_LE(accounted, ref_steps * 102 / 100) << json;
-  EXPECT_EQ(rivermap("run --realtime --no-dds").code, rivermap::cli::kExitUsage);
-  EXPECT_EQ(rivermap("run --realtime --speed 2").code, rivermap::cli::kExitUsage);
-}
-
-TEST(Cli, RecordCapturesLiveTopicsFromARun) {
-  // A bounded recorder in the background, then a paced replay publishing on DDS.
-  const std::string rec = tmpdir() + "/live.mcap";
-  const std::string cmd = RIVERMAP_CLI_PATH " record --topic rt/system/health --duration 8 --out '" + rec +
-                          "' >/dev/null 2>&1 &";
-  ASSERT_EQ(std::system(cmd.c_str()), 0);
-  ::sleep(2);  // let the recorder discover
-  // The watchdog alone: its health is what is recorded, and the whole graph's
-  // configure under TSan on two cores outlasted the recorder's 8 s.
-  write_file(tmpdir() + "/watchdog.yaml", "graph:\n  modules: [sensor_watchdog]\n");
-  const CliRun r = rivermap("run --no-products " + kMission + " --config '" + tmpdir() + "/watchdog.yaml' --speed 10 --out '" +
-                            tmpdir() + "/i'");
-  ASSERT_EQ(r.code, 0) << r.out;
-  ::sleep(5);  // the recorder stops itself at 8 s
-  const CliRun info = rivermap("info '" + rec + "'");
-  ASSERT_EQ(info.code, 0) << info.out;
-  EXPECT_NE(info.out.find("rt/system/health"), std::string::npos) << info.out;
 }
 
 }  // namespace

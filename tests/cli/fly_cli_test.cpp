@@ -30,23 +30,9 @@ std::string tmpdir() {
   return dir;
 }
 
-std::string slurp(const std::string& path) {
-  std::ifstream f(path);
-  return std::string((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
-}
-
-long json_number(const std::string& json, const std::string& key) {
-  const std::size_t at = json.find(key);
-  if (at == std::string::npos) return -1;
-  return std::stol(json.substr(at + key.size()));
-}
-
-// The module's entry of summary.json.
-std::string module_entry(const std::string& json, const std::string& name) {
-  const std::size_t at = json.find("{\"name\": \"" + name + "\"");
-  if (at == std::string::npos) return "";
-  return json.substr(at, json.find('}', at) - at);
-}
+using test::json_number;
+using test::module_entry;
+using test::slurp;
 
 // Each test flies on its own DDS domain: ctest runs tests in parallel, and
 // a flight records every rt/... topic it hears on its domain.
@@ -105,7 +91,13 @@ TEST(FlyCli, DriversFeedTheModulesOverDds) {
   EXPECT_GE(json_number(json, "\"rt/safety/velocity_limits\": "), 20) << json;
   // The drivers' notes: scans from the laser, edges and sync pulses from the encoder.
   EXPECT_NE(json.find("laser scip+tcp://127.0.0.1:"), std::string::npos) << json;
+#ifdef RIVERMAP_SANITIZED
+  // The motor emulator's thread, starved under TSan, can pause for the
+  // driver's 200 ms stall timeout (a CI run saw 1 stall); no edge is lost.
+  EXPECT_NE(json.find(" index pulses, 0 missed, "), std::string::npos) << json;
+#else
   EXPECT_NE(json.find(" index pulses, 0 missed, 0 stalls"), std::string::npos) << json;
+#endif
   EXPECT_NE(json.find("laser sync"), std::string::npos) << json;
 }
 

@@ -43,12 +43,7 @@ bool exists(const std::string& p) {
   return ::stat(p.c_str(), &st) == 0;
 }
 
-std::string slurp(const std::string& path) {
-  std::ifstream f(path, std::ios::binary);
-  std::ostringstream s;
-  s << f.rdbuf();
-  return s.str();
-}
+using rivermap::test::slurp;
 
 std::string shared_run() { return rivermap::test::shared_mission_run(kSharedRun, RIVERMAP_CLI_PATH, kMission); }
 

@@ -1,46 +1,28 @@
 // Camera renderer: the river mask against the world's reference raycaster,
-// mirror-geometry of the reflections, determinism across thread counts, the
-// Bayer layout, texture for visual odometry, no heap use per frame, timing.
+// mirror-geometry of the reflections, the Bayer layout, texture for visual
+// odometry, no heap use per frame. Determinism across thread counts is in
+// camera_render_threads_test (the tsan preset's), the time per view in
+// bench_camera_render.
 #include "tools/sim/camera_render.hpp"
 
 #include <gtest/gtest.h>
 
-#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <opencv2/imgproc.hpp>
 #include <vector>
 
 #include "tests/support/alloc_counter.hpp"
+#include "tools/sim/test/camera_render_fixture.hpp"
 #include "tools/sim/rng.hpp"
 
 namespace rivermap::sim {
 namespace {
 
-constexpr std::uint64_t kSeed = 7;
-constexpr double kHeight_m = 4.0;
-constexpr int kSampleStride_px = 16;
-
-// Camera 4 m above the centerline at x, looking downstream.
-Eigen::Isometry3d camera_at(const World& w, const StereoRig& rig, double x, bool right = false) {
-  const double yaw = std::atan(w.centerline_dy(x));
-  Eigen::Matrix3d r_world_body;  // columns: forward, right, down (FRD) in ENU
-  r_world_body.col(0) = Vec3(std::cos(yaw), std::sin(yaw), 0);
-  r_world_body.col(1) = Vec3(std::sin(yaw), -std::cos(yaw), 0);
-  r_world_body.col(2) = Vec3(0, 0, -1);
-  return camera_in_world(Vec3(x, w.centerline_y(x), kHeight_m), Eigen::Quaterniond(r_world_body), rig, right);
-}
-
-struct Fixture {
-  World world{WorldParams{.length_m = 300.0, .seed = kSeed}};
-  StereoRig rig = default_stereo_rig();
-  std::size_t n = static_cast<std::size_t>(rig.cam.width_px) * rig.cam.height_px;
-  std::vector<std::uint8_t> bayer = std::vector<std::uint8_t>(n), mask = std::vector<std::uint8_t>(n);
-  Exposure exposure{.exposure_us = 2000.0, .gain_db = 0.0};
-  Vec3 ray(const Eigen::Isometry3d& pose, int u, int v) const {
-    return pose.linear() * pixel_ray_camera(rig.cam, u, v);
-  }
-};
+using render_test::camera_at;
+using render_test::Fixture;
+using render_test::kSampleStride_px;
+using render_test::kSeed;
 
 TEST(CameraRender, TerrainMatchesWorld) {
   Fixture fx;
@@ -156,23 +138,6 @@ TEST(CameraRender, ReflectionsAreMirrorImages) {
   EXPECT_GE(frac, 0.95);
 }
 
-TEST(CameraRender, BitIdenticalForAnyThreadCount) {
-  Fixture fx;
-  CameraRenderer r1(fx.world, fx.rig.cam, camera_render_params(kSeed), 1);
-  CameraRenderer r2(fx.world, fx.rig.cam, camera_render_params(kSeed), 2);
-  std::vector<std::uint8_t> b2(fx.n), m2(fx.n);
-  const Eigen::Isometry3d pose = camera_at(fx.world, fx.rig, 60.0);
-  r1.render(pose, 12.5, fx.exposure, 42, fx.bayer, fx.mask);
-  r2.render(pose, 12.5, fx.exposure, 42, b2, m2);
-  EXPECT_TRUE(fx.bayer == b2);
-  EXPECT_TRUE(fx.mask == m2);
-  EXPECT_EQ(r1.last_mean_dn(), r2.last_mean_dn());
-  // A different noise key changes the noise, not the scene.
-  r2.render(pose, 12.5, fx.exposure, 43, b2, m2);
-  EXPECT_FALSE(fx.bayer == b2);
-  EXPECT_TRUE(fx.mask == m2);
-}
-
 TEST(CameraRender, BayerRggbSkyIsBlue) {
   Fixture fx;
   CameraRenderer r(fx.world, fx.rig.cam, camera_render_params(kSeed), 2);
@@ -245,24 +210,6 @@ TEST(CameraRender, NoHeapAllocationPerFrame) {
   test::AllocationScope scope;
   r.render(pose, 1.1, fx.exposure, 2, fx.bayer, fx.mask);
   EXPECT_EQ(scope.allocations(), 0u);
-}
-
-TEST(CameraRender, TimingPerView) {
-  Fixture fx;
-  for (int threads : {1, 2}) {
-    CameraRenderer r(fx.world, fx.rig.cam, camera_render_params(kSeed), threads);
-    double total_ms = 0;
-    int views = 0;
-    for (double x : {40.0, 95.0, 150.0, 185.0}) {
-      for (bool right : {false, true}) {
-        const auto t0 = std::chrono::steady_clock::now();
-        r.render(camera_at(fx.world, fx.rig, x, right), x, fx.exposure, views, fx.bayer, fx.mask);
-        total_ms += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-        ++views;
-      }
-    }
-    std::printf("render: %.1f ms per 1024x768 view with %d thread(s)\n", total_ms / views, threads);
-  }
 }
 
 }  // namespace

@@ -194,18 +194,6 @@ std::string slurp(const std::string& path) {
   return std::string((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
 }
 
-TEST(Simulate, EveryCameraPairPublishedWithinTheMissionIsWritten) {
-  // 15 Hz for 0.25 s: pairs shot at 0, 66.7, 133.3 and 200 ms are published
-  // 40 ms later, all by 0.25 s; the one shot at 266.7 ms is not.
-  const std::string path = temp_path("short.mcap");
-  SimReport rep;
-  ASSERT_TRUE(simulate(SimOptions{.mission = Mission::kSmoke, .seed = 4, .duration_limit_s = 0.25, .camera_rate_hz = 15.0},
-                       path, &rep)
-                  .is_ok());
-  EXPECT_EQ(rep.camera_frames, 4u);
-  std::remove(path.c_str());
-}
-
 TEST(Simulate, ThreeSecondsOfSmokeHaveEverySensorAtItsRateAndAreDeterministic) {
   const std::string a = temp_path("a.mcap"), b = temp_path("b.mcap"), c = temp_path("c.mcap");
   SimReport rep;

@@ -1,0 +1,88 @@
+// The CLI's threaded paths on the 20 s fixture mission: the realtime runtime
+// (every module on its thread, DDS in between) and the live recorder. These
+// are the CLI tests the tsan preset runs (label `threads`); the
+// deterministic ones are in cli_test.
+#include <gtest/gtest.h>
+
+#include <string>
+
+#include "tests/cli/cli_support.hpp"
+#include "tools/rivermap/cli.hpp"
+
+namespace {
+
+using rivermap::test::CliRun;
+using rivermap::test::json_number;
+using rivermap::test::slurp;
+using rivermap::test::write_file;
+
+std::string tmpdir() {
+  static const std::string dir = rivermap::test::temp_dir("cli_threads_test");
+  return dir;
+}
+
+CliRun rivermap(const std::string& args) {
+  return rivermap::test::run_command("RIVERMAP_CACHE_DIR='" + tmpdir() + "/cache' " RIVERMAP_CLI_PATH " " + args);
+}
+
+// The 20 s smoke slice the cli_mission_fixture test generated.
+const std::string kMission = std::string("'") + RIVERMAP_TEST_MISSION + "'";
+
+TEST(Cli, RealtimeRunsTheModulesOnTheirThreadsOverDds) {
+  // What the deterministic replay delivers from this file is the reference.
+  ASSERT_EQ(rivermap("run --no-products " + kMission + " --no-dds --out '" + tmpdir() + "/ref'").code, 0);
+  const long expected = json_number(slurp(tmpdir() + "/ref/summary.json"), "\"inputs_delivered\": ");
+  ASSERT_GT(expected, 4000);
+  const CliRun r = rivermap("run --no-products " + kMission + " --realtime --out '" + tmpdir() + "/rt'");
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("mode:     realtime (not deterministic)"), std::string::npos) << r.out;
+  const std::string json = slurp(tmpdir() + "/rt/summary.json");
+  EXPECT_NE(json.find("\"mode\": \"realtime\""), std::string::npos) << json;
+  // The player put every input the watchdog consumes on DDS...
+  EXPECT_EQ(json_number(json, "\"inputs_delivered\": "), expected) << json;
+  EXPECT_NE(json.find("rt/system/health"), std::string::npos) << json;
+  // ...and the watchdog, on its thread, stepped once per message it takes
+  // (laser, encoder, IMU, GPS, altimeter) plus its 10 Hz checks over ~21.5 s,
+  // as in the deterministic replay. Best-effort sensor topics may lose a few
+  // samples on a loaded machine (sanitizers).
+  const std::string watchdog = "\"sensor_watchdog\", \"state\": \"stopped\", \"steps\": ";
+  const long ref_steps = json_number(slurp(tmpdir() + "/ref/summary.json"), watchdog);
+  ASSERT_GT(ref_steps, 4000);
+  const long steps = json_number(json, watchdog);
+  // On a loaded machine (a sanitizer; other tests or a render on the two
+  // cores) the watchdog's thread falls behind at 1x and its bounded queue
+  // drops: every message is still accounted for, as a step or a counted drop.
+  const long dropped = json_number(json.substr(json.find(watchdog)), "\"dropped\": ");
+  ASSERT_GE(dropped, 0) << json;
+  const long accounted = steps + dropped;
+#ifndef RIVERMAP_SANITIZED
+  EXPECT_LE(dropped, ref_steps / 10) << json;  // release: the queue keeps up but for a burst
+#endif
+  EXPECT_GE(accounted, ref_steps * 98 / 100) << json;
+  EXPECT_LE(accounted, ref_steps * 102 / 100) << json;
+  EXPECT_EQ(rivermap("run --realtime --no-dds").code, rivermap::cli::kExitUsage);
+  EXPECT_EQ(rivermap("run --realtime --speed 2").code, rivermap::cli::kExitUsage);
+}
+
+TEST(Cli, RecordCapturesLiveTopicsFromARun) {
+  // A bounded recorder and a paced replay publishing on DDS, started together
+  // in one shell that waits for both: the replay publishes for 10 s
+  // (20 s of mission at 2x), and the recorder listens for 15 s from its start,
+  // so its discovery (seconds under TSan) cannot miss the whole replay.
+  const std::string rec = tmpdir() + "/live.mcap";
+  // The watchdog alone: its health is what is recorded, and the whole graph's
+  // configure under TSan on two cores takes longer than the replay.
+  write_file(tmpdir() + "/watchdog.yaml", "graph:\n  modules: [sensor_watchdog]\n");
+  const std::string both = "RIVERMAP_CACHE_DIR='" + tmpdir() + "/cache' " RIVERMAP_CLI_PATH
+                           " record --topic rt/system/health --duration 15 --out '" + rec + "' >'" + tmpdir() +
+                           "/record.log' 2>&1 & rec=$!; RIVERMAP_CACHE_DIR='" + tmpdir() + "/cache' " RIVERMAP_CLI_PATH
+                           " run --no-products " + kMission + " --config '" + tmpdir() + "/watchdog.yaml' --speed 2 --out '" +
+                           tmpdir() + "/i'; run=$?; wait $rec; r=$?; [ $run -eq 0 ] && [ $r -eq 0 ]";
+  const CliRun r = rivermap::test::run_command(both);
+  ASSERT_EQ(r.code, 0) << r.out << rivermap::test::slurp(tmpdir() + "/record.log");
+  const CliRun info = rivermap("info '" + rec + "'");
+  ASSERT_EQ(info.code, 0) << info.out;
+  EXPECT_NE(info.out.find("rt/system/health"), std::string::npos) << info.out;
+}
+
+}  // namespace
