@@ -278,7 +278,7 @@ struct OctreeBuilder::Impl {
   Impl(double res, double range) : tree(res), max_range_m(range) {}
   octomap::OcTree tree;
   double max_range_m;
-  octomap::KeySet free, occupied;
+  octomap::KeySet free, occupied, free_ends;
   octomap::KeyRay ray;
   std::size_t clouds = 0;
 };
@@ -296,6 +296,9 @@ bool OctreeBuilder::add(const msg::PointCloud& c) {
   const octomap::point3d o(static_cast<float>(so[0]), static_cast<float>(so[1]), static_cast<float>(so[2]));
   im.free.clear();
   im.occupied.clear();
+  im.free_ends.clear();
+  // The end voxel of every ray first: returns make it occupied, rays cut at
+  // the range (or without a return) end in free space.
   for (const msg::CloudPoint& p : c.points()) {
     if (!std::isfinite(p.x_m()) || !std::isfinite(p.y_m()) || !std::isfinite(p.z_m())) continue;
     octomap::point3d e(p.x_m(), p.y_m(), p.z_m());
@@ -306,11 +309,19 @@ bool OctreeBuilder::add(const msg::PointCloud& c) {
       e = o + d * static_cast<float>(im.max_range_m / len);
       solid = false;
     }
-    if (im.tree.computeRayKeys(o, e, im.ray)) im.free.insert(im.ray.begin(), im.ray.end());
     octomap::OcTreeKey k;
     if (!im.tree.coordToKeyChecked(e, k)) continue;
-    (solid ? im.occupied : im.free).insert(k);
+    (solid ? im.occupied : im.free_ends).insert(k);
   }
+  // Then one ray per distinct end voxel, to its centre (OctoMap's
+  // "discretize"): the many beams of a sweep that end in one voxel cross
+  // the same voxels, and casting each was most of the time of `products`.
+  for (const octomap::KeySet* ends : {&im.occupied, &im.free_ends}) {
+    for (const octomap::OcTreeKey& k : *ends) {
+      if (im.tree.computeRayKeys(o, im.tree.keyToCoord(k), im.ray)) im.free.insert(im.ray.begin(), im.ray.end());
+    }
+  }
+  im.free.insert(im.free_ends.begin(), im.free_ends.end());
   // A voxel that ends a return in this cloud is occupied, whatever else crossed it.
   for (const octomap::OcTreeKey& k : im.free) {
     if (im.occupied.count(k) == 0) im.tree.updateNode(k, false, true);
