@@ -26,6 +26,8 @@ endif()
 # to say about single-threaded code, and the whole tree under it would take a
 # quarter of the CI budget.
 add_custom_target(rivermap_threaded_tests)
+# Every test program but the heavy ones: what the asan-ubsan preset builds.
+add_custom_target(rivermap_sanitized_tests)
 
 # rivermap_test(NAME SOURCES... [DEPS ...] [PROPERTIES ...] [HEAVY] [THREADED]) - one
 # gtest binary, registered with ctest (each test 120 s at most unless
@@ -35,7 +37,13 @@ add_custom_target(rivermap_threaded_tests)
 # there by the short unit and fixture tests; a full mission under TSan takes
 # longer than the CI budget). THREADED marks tests of code that runs threads
 # (the flight runtime, DDS, drivers, the realtime CLI, the renderer): label
-# `threads`, the tsan preset's selection.
+# `threads`, the tsan preset's selection. The others are labelled `unit`: the
+# sanitizer presets select by label, so a program they did not build (whose
+# placeholder `NAME_NOT_BUILT` test has no label) is not reported as failing.
+#
+# CI (`tools/dev test`) runs each test once in the build it is for: release
+# runs `heavy` and `threads` (the timed ones are meant for release speed),
+# asan-ubsan runs `unit` and `threads`, tsan runs `threads`.
 function(rivermap_test name)
   cmake_parse_arguments(ARG "HEAVY;THREADED" "" "SOURCES;DEPS;PROPERTIES" ${ARGN})
   if(NOT ARG_PROPERTIES)
@@ -49,6 +57,8 @@ function(rivermap_test name)
     list(APPEND ARG_PROPERTIES LABELS heavy COST 1000)
   elseif(ARG_THREADED)
     list(APPEND ARG_PROPERTIES LABELS threads)
+  else()
+    list(APPEND ARG_PROPERTIES LABELS unit)
   endif()
   add_executable(${name} ${ARG_SOURCES} $<TARGET_OBJECTS:rivermap_alloc_hook_test>)
   target_compile_options(${name} PRIVATE ${RIVERMAP_WARNINGS})
@@ -59,6 +69,9 @@ function(rivermap_test name)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES ${ARG_PROPERTIES})
   if(ARG_THREADED)
     add_dependencies(rivermap_threaded_tests ${name})
+  endif()
+  if(NOT ARG_HEAVY)
+    add_dependencies(rivermap_sanitized_tests ${name})
   endif()
 endfunction()
 

@@ -194,26 +194,37 @@ std::string slurp(const std::string& path) {
   return std::string((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
 }
 
+// Under a sanitizer the mission is 1 s (the camera dominates: 1024x768 pairs
+// under ASan cost ~3 s each); the counts follow from the rates either way.
+#ifdef RIVERMAP_SANITIZED
+constexpr std::uint64_t kSmokeSeconds = 1;
+#else
+constexpr std::uint64_t kSmokeSeconds = 3;
+#endif
+
 TEST(Simulate, ThreeSecondsOfSmokeHaveEverySensorAtItsRateAndAreDeterministic) {
   const std::string a = temp_path("a.mcap"), b = temp_path("b.mcap"), c = temp_path("c.mcap");
+  const double duration_s = static_cast<double>(kSmokeSeconds);
+  const std::uint64_t scans = 40 * kSmokeSeconds + 1;  // 40 Hz, both ends
+  const std::uint64_t pairs_expected = 5 * kSmokeSeconds;  // 5 Hz; the pair shot at the end is published after it
   SimReport rep;
-  ASSERT_TRUE(simulate(SimOptions{.mission = Mission::kSmoke, .seed = 11, .duration_limit_s = 3.0}, a, &rep).is_ok());
-  EXPECT_EQ(rep.gt_pose, 601u);   // 200 Hz, both ends
-  EXPECT_EQ(rep.imu, 301u);       // 100 Hz
-  EXPECT_EQ(rep.laser_scans, 121u);  // 40 Hz
-  EXPECT_EQ(rep.encoder, 242u);   // start and end of each scan
-  EXPECT_EQ(rep.altimeter, 61u);  // 20 Hz
-  EXPECT_EQ(rep.gps, 7u);         // 2 Hz
+  ASSERT_TRUE(simulate(SimOptions{.mission = Mission::kSmoke, .seed = 11, .duration_limit_s = duration_s}, a, &rep).is_ok());
+  EXPECT_EQ(rep.gt_pose, 200 * kSmokeSeconds + 1);    // 200 Hz, both ends
+  EXPECT_EQ(rep.imu, 100 * kSmokeSeconds + 1);        // 100 Hz
+  EXPECT_EQ(rep.laser_scans, scans);
+  EXPECT_EQ(rep.encoder, 2 * scans);                  // start and end of each scan
+  EXPECT_EQ(rep.altimeter, 20 * kSmokeSeconds + 1);   // 20 Hz
+  EXPECT_EQ(rep.gps, 2 * kSmokeSeconds + 1);          // 2 Hz
   EXPECT_EQ(rep.camera_rate_hz, kDefaultCameraRate_hz);
-  EXPECT_EQ(rep.camera_frames, 15u);  // 5 Hz; the pair shot at 3.0 s is published after the end
-  EXPECT_EQ(rep.sync, 121u + 16u);    // laser 40 Hz, camera trigger 5 Hz
-  EXPECT_EQ(rep.laser_returns + rep.laser_no_returns, 121u * 1081u);
-  EXPECT_GT(rep.laser_returns, 121u * 1081u / 4);   // banks, trees and near water
-  EXPECT_GT(rep.laser_no_returns, 121u * 1081u / 20);  // sky and grazing water
+  EXPECT_EQ(rep.camera_frames, pairs_expected);
+  EXPECT_EQ(rep.sync, scans + pairs_expected + 1);    // laser 40 Hz, camera trigger 5 Hz
+  EXPECT_EQ(rep.laser_returns + rep.laser_no_returns, scans * 1081u);
+  EXPECT_GT(rep.laser_returns, scans * 1081u / 4);    // banks, trees and near water
+  EXPECT_GT(rep.laser_no_returns, scans * 1081u / 20);  // sky and grazing water
   SimReport rep2;
-  ASSERT_TRUE(simulate(SimOptions{.mission = Mission::kSmoke, .seed = 11, .duration_limit_s = 3.0}, b, &rep2).is_ok());
+  ASSERT_TRUE(simulate(SimOptions{.mission = Mission::kSmoke, .seed = 11, .duration_limit_s = duration_s}, b, &rep2).is_ok());
   // Another seed (camera at 1 Hz to keep the test short) gives another file.
-  ASSERT_TRUE(simulate(SimOptions{.mission = Mission::kSmoke, .seed = 12, .duration_limit_s = 3.0, .camera_rate_hz = 1.0},
+  ASSERT_TRUE(simulate(SimOptions{.mission = Mission::kSmoke, .seed = 12, .duration_limit_s = duration_s, .camera_rate_hz = 1.0},
                        c, nullptr)
                   .is_ok());
   EXPECT_EQ(slurp(a), slurp(b));
@@ -281,9 +292,9 @@ TEST(Simulate, ThreeSecondsOfSmokeHaveEverySensorAtItsRateAndAreDeterministic) {
     }
   }
   ASSERT_TRUE(saw_mount);
-  EXPECT_EQ(pairs, 15u);
-  EXPECT_EQ(masks, 15u);
-  EXPECT_GT(water_px, 15u * 1024u * 768u / 10);  // the river fills a good part of the view
+  EXPECT_EQ(pairs, pairs_expected);
+  EXPECT_EQ(masks, pairs_expected);
+  EXPECT_GT(water_px, pairs_expected * 1024u * 768u / 10);  // the river fills a good part of the view
   EXPECT_NEAR(info_right.p()[3], -info_right.k()[0] * 0.12, 1e-9);
   // The true T_m differs from the hand-measured one by the injected 0.8 deg / 8 mm.
   const Eigen::Quaterniond qt(mount.q_true()[0], mount.q_true()[1], mount.q_true()[2], mount.q_true()[3]);
