@@ -1,6 +1,6 @@
 # platform/: the runtime every module plugs into. Each subfolder is one
 # library with its tests in test/ beside it.
-rivermap_library(rivermap_core SOURCES core/status.cpp core/sha256.cpp)
+rivermap_library(rivermap_core SOURCES core/status.cpp core/sha256.cpp core/atomic_file.cpp)
 rivermap_library(rivermap_clock SOURCES clock/clock.cpp)
 
 add_subdirectory(mcap)
@@ -27,6 +27,7 @@ add_subdirectory(dds)
 add_subdirectory(flight)
 
 if(RIVERMAP_BUILD_TESTS)
+  rivermap_test(atomic_file_test SOURCES core/test/atomic_file_test.cpp DEPS rivermap_core)
   rivermap_test(runtime_test SOURCES runtime/test/replay_scheduler_test.cpp DEPS rivermap_runtime)
   rivermap_test(fixed_pool_test THREADED SOURCES runtime/test/fixed_pool_test.cpp DEPS rivermap_runtime)
   rivermap_test(record_test SOURCES record/test/recording_test.cpp DEPS rivermap_record)

@@ -6,6 +6,8 @@
 #include <filesystem>
 #include <system_error>
 
+#include "platform/core/atomic_file.hpp"
+
 namespace rivermap::products {
 
 namespace {
@@ -161,7 +163,7 @@ Result<RunProductsReport> write_run_products(const std::string& run_dir, const R
   }
 
   r.files.push_back((fs::path(r.dir) / "products.json").string());
-  if (Status st = write_file_atomic(r.dir, "products.json", products_json(r)); !st) return st;
+  if (Status st = write_file_atomic(r.dir + "/products.json", products_json(r)); !st) return st;
   return r;
 }
 

@@ -25,6 +25,7 @@
 #include <sstream>
 
 #include "modules/state_estimator/state_estimator.hpp"
+#include "platform/core/atomic_file.hpp"
 #include "modules/velocity_limits/detection_confidence.hpp"
 #include "platform/record/recording.hpp"
 #include "tools/eval/eval.hpp"
@@ -595,42 +596,6 @@ Result<std::string> render_cloud_top_png(const std::vector<PlyPoint>& points, in
     cv::putText(img, tick_text(bar_m, bar_m) + " m", {a.x, a.y - kTextGap_px}, kFont, kTickFontScale, kBlack, 1, cv::LINE_AA);
   }
   return encode_png(img);
-}
-
-// ---- atomic write ----
-
-Status write_file_atomic(const std::string& path, std::string_view bytes) {
-  const std::size_t slash = path.rfind('/');
-  const std::string dir = slash == std::string::npos ? "." : path.substr(0, slash);
-  const std::string base = slash == std::string::npos ? path : path.substr(slash + 1);
-  const std::string tmp = dir + "/." + base + ".tmp." + std::to_string(::getpid());
-  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) return Status(ErrorCode::kIo, "cannot write " + path + ": " + std::strerror(errno));
-  auto give_up = [&](const char* what) {
-    const std::string why = std::strerror(errno);
-    static_cast<void>(::close(fd));
-    static_cast<void>(::unlink(tmp.c_str()));
-    return Status(ErrorCode::kIo, "cannot write " + path + " (" + what + "): " + why);
-  };
-  std::size_t done = 0;
-  while (done < bytes.size()) {
-    const ssize_t n = ::write(fd, bytes.data() + done, bytes.size() - done);
-    if (n < 0 && errno == EINTR) continue;
-    if (n <= 0) return give_up("write");
-    done += static_cast<std::size_t>(n);
-  }
-  if (::fsync(fd) != 0) return give_up("fsync");
-  if (::close(fd) != 0) {
-    const std::string why = std::strerror(errno);
-    static_cast<void>(::unlink(tmp.c_str()));
-    return Status(ErrorCode::kIo, "cannot write " + path + " (close): " + why);
-  }
-  if (::rename(tmp.c_str(), path.c_str()) != 0) {
-    const std::string why = std::strerror(errno);
-    static_cast<void>(::unlink(tmp.c_str()));
-    return Status(ErrorCode::kIo, "cannot write " + path + " (rename): " + why);
-  }
-  return Status::ok();
 }
 
 // ---- the report ----

@@ -182,7 +182,4 @@ Result<std::string> write(const Inputs& inputs);
 // The report.html text (the figures are referenced by name).
 std::string render_html(const Inputs& inputs);
 
-// Writes bytes to path through a temporary in the same directory and a rename.
-Status write_file_atomic(const std::string& path, std::string_view bytes);
-
 }  // namespace rivermap::report

@@ -17,6 +17,7 @@
 #include <octomap/OcTree.h>
 
 #include "modules/canopy_map/canopy_map.hpp"
+#include "platform/core/atomic_file.hpp"
 #include "platform/record/recording.hpp"
 #include "platform/runtime/replay_scheduler.hpp"
 
@@ -75,37 +76,6 @@ const std::vector<float>& field_of(const CanopyRaster& r, CanopyField f) {
   return r.canopy_top_m;
 }
 }  // namespace
-
-Status write_file_atomic(const std::string& path, const std::function<bool(std::ostream&)>& fill) {
-  const fs::path target(path);
-  const fs::path dir = target.has_parent_path() ? target.parent_path() : fs::path(".");
-  std::string tmp_name = ".";  // appended piecewise: GCC 12 misreads "." + s + ... as an overlapping copy
-  tmp_name += target.filename().string();
-  tmp_name += ".tmp-";
-  tmp_name += std::to_string(::getpid());
-  const fs::path tmp = dir / tmp_name;
-  std::error_code ec;
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) {
-      const int err = errno;
-      return Status(ErrorCode::kIo, "cannot write " + path + ": " + std::strerror(err));
-    }
-    const bool ok = fill(out);
-    out.flush();
-    if (!ok || !out) {
-      out.close();
-      fs::remove(tmp, ec);
-      return Status(ErrorCode::kIo, "writing " + path + " failed" + (ok ? ": stream error (disk full?)" : ""));
-    }
-  }
-  fs::rename(tmp, target, ec);
-  if (ec) {
-    fs::remove(tmp, ec);
-    return Status(ErrorCode::kIo, "cannot rename the temporary of " + path + ": " + ec.message());
-  }
-  return Status::ok();
-}
 
 std::size_t CanopyRaster::cells_observed() const {
   return static_cast<std::size_t>(std::count_if(state.begin(), state.end(), [](std::uint8_t s) {

@@ -63,10 +63,6 @@
 
 namespace rivermap::products {
 
-// Writes what fill() streams to path atomically (see above). fill returns
-// false on its own error (the message then says so).
-Status write_file_atomic(const std::string& path, const std::function<bool(std::ostream&)>& fill);
-
 // The merged canopy grid, row-major from the south row.
 struct CanopyRaster {
   static constexpr std::uint8_t kNoTile = 255;  // state of a cell no tile covers

@@ -19,6 +19,7 @@
 #include <sstream>
 
 #include "idl/topics.hpp"
+#include "platform/core/atomic_file.hpp"
 #include "platform/record/recording.hpp"
 
 namespace rivermap::products {
@@ -698,35 +699,6 @@ CenterlineResult measure_width(const RiverGrid& g, const RiverProductsOptions& o
   return result;
 }
 
-Status write_file_atomic(const std::string& dir, const std::string& name, const std::string& bytes) {
-  const std::string final_path = dir + "/" + name;
-  const std::string tmp = dir + "/." + name + ".tmp." + std::to_string(::getpid());
-  const auto fail = [&](const std::string& what) {
-    const std::string why = std::strerror(errno);
-    ::unlink(tmp.c_str());
-    return Status(ErrorCode::kIo, "cannot write " + final_path + ": " + what + ": " + why);
-  };
-  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) return Status(ErrorCode::kIo, "cannot write " + final_path + ": " + std::strerror(errno));
-  std::size_t done = 0;
-  while (done < bytes.size()) {
-    const ssize_t n = ::write(fd, bytes.data() + done, bytes.size() - done);
-    if (n < 0) {
-      if (errno == EINTR) continue;
-      ::close(fd);
-      return fail("write");
-    }
-    done += static_cast<std::size_t>(n);
-  }
-  if (::fsync(fd) != 0) {
-    ::close(fd);
-    return fail("fsync");
-  }
-  if (::close(fd) != 0) return fail("close");
-  if (::rename(tmp.c_str(), final_path.c_str()) != 0) return fail("rename");
-  return Status::ok();
-}
-
 Result<RiverProductsSummary> write_river_products(const RiverProductsInput& input, const std::string& dir) {
   if (!(input.options.station_spacing_m > 0.0)) {
     return Status(ErrorCode::kInvalidArgument, "station_spacing_m must be positive");
@@ -754,7 +726,7 @@ Result<RiverProductsSummary> write_river_products(const RiverProductsInput& inpu
   };
   RiverProductsSummary sum;
   for (const auto& [name, bytes] : files) {
-    if (Status st = write_file_atomic(dir, name, bytes); !st) return st;
+    if (Status st = write_file_atomic(dir + "/" + name, bytes); !st) return st;
     sum.files.push_back(dir + "/" + name);
   }
   for (int y = 0; y < grid->height; ++y) {

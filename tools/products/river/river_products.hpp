@@ -148,7 +148,4 @@ std::array<double, 2> enu_to_lon_lat(const GeoAnchor& anchor, double east_m, dou
 // complete-looking partial file is left; files already renamed stay.
 Result<RiverProductsSummary> write_river_products(const RiverProductsInput& input, const std::string& dir);
 
-// Writes bytes to dir/name atomically (temporary in dir, then rename).
-Status write_file_atomic(const std::string& dir, const std::string& name, const std::string& bytes);
-
 }  // namespace rivermap::products

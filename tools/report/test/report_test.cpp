@@ -500,14 +500,5 @@ TEST(Report, GpsFallbackAndCpuTimeFromHandMadeRecordings) {
   EXPECT_NE(h2.find("<img src=\"trajectory.png\""), std::string::npos);  // the estimate alone
 }
 
-TEST(ReportAtomicWrite, ReplacesWholeFile) {
-  const std::string dir = temp_dir("atomic");
-  ASSERT_TRUE(write_file_atomic(dir + "/a.txt", "first, longer content"));
-  ASSERT_TRUE(write_file_atomic(dir + "/a.txt", "second"));
-  EXPECT_EQ(slurp(dir + "/a.txt"), "second");
-  EXPECT_EQ(list_dir(dir).size(), 1u);
-  EXPECT_FALSE(write_file_atomic(dir + "/no/such/dir/a.txt", "x"));
-}
-
 }  // namespace
 }  // namespace rivermap::report

@@ -251,15 +251,6 @@ TEST_F(CanopyProductsTest, AnUnwritableDirectoryIsAnErrorAndLeavesNoPartialFile)
       write_canopy_products((dir_ / "outputs.mcap").string(), (dir_ / "plain" / "products").string());
   ASSERT_FALSE(r.is_ok());
   EXPECT_NE(r.status().message().find("plain/products"), std::string::npos) << r.status().to_string();
-  // A fill that fails half way: neither the file nor its temporary remain.
-  const fs::path target = dir_ / "half.ply";
-  const Status st = write_file_atomic(target.string(), [](std::ostream& out) {
-    out << "ply\nformat binary_little_endian 1.0\n";
-    return false;
-  });
-  EXPECT_FALSE(st.is_ok());
-  EXPECT_FALSE(fs::exists(target));
-  for (const auto& e : fs::directory_iterator(dir_)) EXPECT_EQ(e.path().filename().string().find(".half"), std::string::npos);
   // A read-only directory (permissions do not bind root).
   if (::geteuid() != 0) {
     const fs::path ro = dir_ / "ro";

@@ -321,13 +321,7 @@ TEST_F(ProductsDir, UnwritableDirectoryIsAnErrorAndLeavesNoFile) {
     EXPECT_NE(s.status().message().find("river_map.png"), std::string::npos) << s.status().message();
     EXPECT_TRUE(fs::is_empty(dir_));
   }
-  // A failed write leaves neither the file nor its temporary.
-  fs::permissions(dir_, fs::perms::owner_all);
-  const Status st = write_file_atomic(dir_.string() + "/missing_subdir", "a.txt", "hello");
-  EXPECT_FALSE(st.is_ok());
-  EXPECT_TRUE(fs::is_empty(dir_));
-  ASSERT_TRUE(write_file_atomic(dir_.string(), "a.txt", "hello").is_ok());
-  EXPECT_EQ(slurp((dir_ / "a.txt").string()), "hello");
+  fs::permissions(dir_, fs::perms::owner_all);  // for the fixture's cleanup
 }
 
 TEST(RiverProducts, NoTilesOrNothingObservedIsAnError) {
