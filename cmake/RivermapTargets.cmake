@@ -29,7 +29,7 @@ add_custom_target(rivermap_threaded_tests)
 # Every test program but the heavy ones: what the asan-ubsan preset builds.
 add_custom_target(rivermap_sanitized_tests)
 
-# rivermap_test(NAME SOURCES... [DEPS ...] [PROPERTIES ...] [HEAVY] [THREADED]) - one
+# rivermap_test(NAME SOURCES... [DEPS ...] [PROPERTIES ...] [HEAVY] [THREADED [NO_TSAN]]) - one
 # gtest binary, registered with ctest (each test 120 s at most unless
 # PROPERTIES says otherwise). HEAVY marks end-to-end runs over minutes of
 # simulated mission: they carry the ctest label `heavy`, which the release
@@ -37,7 +37,11 @@ add_custom_target(rivermap_sanitized_tests)
 # there by the short unit and fixture tests; a full mission under TSan takes
 # longer than the CI budget). THREADED marks tests of code that runs threads
 # (the flight runtime, DDS, drivers, the realtime CLI, the renderer): label
-# `threads`, the tsan preset's selection. The others are labelled `unit`: the
+# `threads`, the tsan preset's selection. NO_TSAN keeps such a program out of
+# the tsan build: the CLI tests, which run the rivermap binary and so the
+# whole tree (under TSan that build and its fixture mission took 6 of the
+# CI's 45 minutes); the threads they run are the flight runtime's, DDS's and
+# the drivers', each under TSan in its own tests. The others are labelled `unit`: the
 # sanitizer presets select by label, so a program they did not build (whose
 # placeholder `NAME_NOT_BUILT` test has no label) is not reported as failing.
 #
@@ -45,7 +49,7 @@ add_custom_target(rivermap_sanitized_tests)
 # runs `heavy` and `threads` (the timed ones are meant for release speed),
 # asan-ubsan runs `unit` and `threads`, tsan runs `threads`.
 function(rivermap_test name)
-  cmake_parse_arguments(ARG "HEAVY;THREADED" "" "SOURCES;DEPS;PROPERTIES" ${ARGN})
+  cmake_parse_arguments(ARG "HEAVY;THREADED;NO_TSAN" "" "SOURCES;DEPS;PROPERTIES" ${ARGN})
   if(NOT ARG_PROPERTIES)
     set(ARG_PROPERTIES TIMEOUT 120)
   endif()
@@ -67,7 +71,7 @@ function(rivermap_test name)
     target_compile_definitions(${name} PRIVATE RIVERMAP_SANITIZED=1)
   endif()
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES ${ARG_PROPERTIES})
-  if(ARG_THREADED)
+  if(ARG_THREADED AND NOT ARG_NO_TSAN)
     add_dependencies(rivermap_threaded_tests ${name})
   endif()
   if(NOT ARG_HEAVY)

@@ -7,10 +7,11 @@ add_test(NAME cli_mission_fixture
 set_tests_properties(cli_mission_fixture PROPERTIES FIXTURES_SETUP cli_mission TIMEOUT 600 COST 2000)
 
 # The deterministic replays and exit codes (cli_test), and the threaded runs:
-# the realtime runtime and the live recorder (cli_threads_test, the tsan preset's).
+# the realtime runtime and the live recorder (cli_threads_test; release and
+# asan-ubsan run it, the tsan build leaves the CLI out: NO_TSAN).
 rivermap_test(cli_test SOURCES cli/cli_test.cpp DEPS rivermap_core
               PROPERTIES TIMEOUT 600 FIXTURES_REQUIRED cli_mission)
-rivermap_test(cli_threads_test THREADED SOURCES cli/cli_threads_test.cpp DEPS rivermap_core
+rivermap_test(cli_threads_test THREADED NO_TSAN SOURCES cli/cli_threads_test.cpp DEPS rivermap_core
               PROPERTIES TIMEOUT 600 FIXTURES_REQUIRED cli_mission)
 foreach(t cli_test cli_threads_test)
   target_compile_definitions(${t} PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
@@ -48,12 +49,12 @@ target_compile_definitions(calibrate_laser_cli_test PRIVATE RIVERMAP_CLI_PATH="$
 add_dependencies(calibrate_laser_cli_test rivermap)
 
 # `rivermap probe` against the SCIP emulator and stand-ins for broken devices (no fixture).
-rivermap_test(probe_cli_test THREADED SOURCES cli/probe_cli_test.cpp DEPS rivermap_scip_emulator PROPERTIES TIMEOUT 120)
+rivermap_test(probe_cli_test THREADED NO_TSAN SOURCES cli/probe_cli_test.cpp DEPS rivermap_scip_emulator PROPERTIES TIMEOUT 120)
 target_compile_definitions(probe_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>")
 add_dependencies(probe_cli_test rivermap)
 
 # `rivermap fly` with the SCIP emulator, the motor emulator and a replay of the fixture mission.
-rivermap_test(fly_cli_test THREADED SOURCES cli/fly_cli_test.cpp DEPS rivermap_scip_emulator rivermap_record
+rivermap_test(fly_cli_test THREADED NO_TSAN SOURCES cli/fly_cli_test.cpp DEPS rivermap_scip_emulator rivermap_record
               PROPERTIES TIMEOUT 180 FIXTURES_REQUIRED cli_mission)
 target_compile_definitions(fly_cli_test PRIVATE RIVERMAP_CLI_PATH="$<TARGET_FILE:rivermap>"
                                                 RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}"
