@@ -45,9 +45,9 @@ add_custom_target(rivermap_sanitized_tests)
 # sanitizer presets select by label, so a program they did not build (whose
 # placeholder `NAME_NOT_BUILT` test has no label) is not reported as failing.
 #
-# CI (`tools/dev test`) runs each test once in the build it is for: release
-# runs `heavy` and `threads` (the timed ones are meant for release speed),
-# asan-ubsan runs `unit` and `threads`, tsan runs `threads`.
+# CI (`tools/dev test`): release runs every test (the allocation counts see
+# malloc only there: the sanitizers own it), asan-ubsan runs `unit` and
+# `threads`, tsan runs `threads`.
 function(rivermap_test name)
   cmake_parse_arguments(ARG "HEAVY;THREADED;NO_TSAN" "" "SOURCES;DEPS;PROPERTIES" ${ARGN})
   if(NOT ARG_PROPERTIES)
