@@ -1,7 +1,7 @@
 // The CLI's threaded paths on the 20 s fixture mission: the realtime runtime
-// (every module on its thread, DDS in between) and the live recorder. These
-// are the CLI tests the tsan preset runs (label `threads`); the
-// deterministic ones are in cli_test.
+// (every module on its thread, DDS in between) and the live recorder, label
+// `threads`: release and asan-ubsan run them, the tsan build leaves the CLI
+// out (NO_TSAN, tests/CMakeLists.txt). The deterministic runs are in cli_test.
 #include <gtest/gtest.h>
 
 #include <string>
@@ -68,10 +68,10 @@ TEST(Cli, RecordCapturesLiveTopicsFromARun) {
   // A bounded recorder and a paced replay publishing on DDS, started together
   // in one shell that waits for both: the replay publishes for 10 s
   // (20 s of mission at 2x), and the recorder listens for 15 s from its start,
-  // so its discovery (seconds under TSan) cannot miss the whole replay.
+  // so its discovery (seconds under a sanitizer) cannot miss the whole replay.
   const std::string rec = tmpdir() + "/live.mcap";
   // The watchdog alone: its health is what is recorded, and the whole graph's
-  // configure under TSan on two cores takes longer than the replay.
+  // configure under a sanitizer on two cores took longer than the replay.
   write_file(tmpdir() + "/watchdog.yaml", "graph:\n  modules: [sensor_watchdog]\n");
   const std::string both = "RIVERMAP_CACHE_DIR='" + tmpdir() + "/cache' " RIVERMAP_CLI_PATH
                            " record --topic rt/system/health --duration 15 --out '" + rec + "' >'" + tmpdir() +

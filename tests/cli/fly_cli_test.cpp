@@ -92,8 +92,9 @@ TEST(FlyCli, DriversFeedTheModulesOverDds) {
   // The drivers' notes: scans from the laser, edges and sync pulses from the encoder.
   EXPECT_NE(json.find("laser scip+tcp://127.0.0.1:"), std::string::npos) << json;
 #ifdef RIVERMAP_SANITIZED
-  // The motor emulator's thread, starved under TSan, can pause for the
-  // driver's 200 ms stall timeout (a CI run saw 1 stall); no edge is lost.
+  // The motor emulator's thread, starved under a sanitizer, can pause for
+  // the driver's 200 ms stall timeout (a CI run under TSan saw 1 stall); no
+  // edge is lost.
   EXPECT_NE(json.find(" index pulses, 0 missed, "), std::string::npos) << json;
 #else
   EXPECT_NE(json.find(" index pulses, 0 missed, 0 stalls"), std::string::npos) << json;
