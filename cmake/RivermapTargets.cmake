@@ -41,9 +41,10 @@ add_custom_target(rivermap_sanitized_tests)
 # the tsan build: the CLI tests, which run the rivermap binary and so the
 # whole tree (under TSan that build and its fixture mission took 6 of the
 # CI's 45 minutes); the threads they run are the flight runtime's, DDS's and
-# the drivers', each under TSan in its own tests. The others are labelled `unit`: the
-# sanitizer presets select by label, so a program they did not build (whose
-# placeholder `NAME_NOT_BUILT` test has no label) is not reported as failing.
+# the drivers', each under TSan in its own tests. The others are labelled
+# `unit`. The sanitizer presets select by label: for a program a preset did
+# not build, gtest_discover_tests registers a test `NAME_NOT_BUILT` that
+# fails and has no label, so the selection leaves it out.
 #
 # CI (`tools/dev test`): release runs every test (the allocation counts see
 # malloc only there: the sanitizers own it), asan-ubsan runs `unit` and

@@ -80,8 +80,9 @@ TEST(FlyCli, DriversFeedTheModulesOverDds) {
   // ~160 scans in 4 s at 40 Hz reach the registration, which publishes a cloud per scan.
   const long scans = json_number(module_entry(json, "laser_registration"), "\"steps\": ");
   EXPECT_GE(scans, 100) << json;
-  // Under TSan on two cores the eight module threads cannot all keep up at
-  // 1x and the recorder loses some best-effort clouds (54 of ~160 seen).
+  // Under a sanitizer on two cores the eight module threads cannot all keep
+  // up at 1x and the recorder loses some best-effort clouds (54 of ~160 seen
+  // under TSan).
 #ifdef RIVERMAP_SANITIZED
   constexpr long kMinClouds = 40;
 #else
