@@ -59,7 +59,7 @@ TEST(Products, ARunWritesEveryProductInWgs84FromTheFirstFix) {
   const CliRun e = rivermap("eval '" + full_run() + "' --json");
   ASSERT_EQ(e.code, 0) << e.out;
   for (const char* key : {"\"river_map_iou\"", "\"bank_error_m\"", "\"width_mae_m\"", "\"canopy_height_mae_m\"",
-                          "\"river_map_memory_budget_pct\"", "\"canopy_map_memory_budget_pct\""}) {
+                          "\"clearance_mae_m\"", "\"river_map_memory_budget_pct\"", "\"canopy_map_memory_budget_pct\""}) {
     EXPECT_NE(e.out.find(key), std::string::npos) << key << "\n" << e.out;
   }
 }

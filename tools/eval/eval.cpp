@@ -345,23 +345,38 @@ WidthResult width_error(std::span<const WidthRow> rows, const Centerline& center
 
 CanopyResult canopy_error(std::span<const CanopyRow> rows, const CanopyGrid& grid) {
   CanopyResult r;
-  if (!(grid.resolution_m > 0.0) ||
-      grid.canopy_top_m.size() != static_cast<std::size_t>(grid.width_cells) * grid.height_cells) {
-    return r;
-  }
-  double sum = 0.0;
+  const std::size_t n = static_cast<std::size_t>(grid.width_cells) * grid.height_cells;
+  if (!(grid.resolution_m > 0.0) || grid.canopy_top_m.size() != n) return r;
+  const bool grade_clearance = grid.clearance_m.size() == n && grid.ground_m.size() == n;
+  double sum_top = 0.0, bias_top = 0.0, sum_clear = 0.0, bias_clear = 0.0;
   for (const CanopyRow& row : rows) {
-    if (!std::isfinite(row.canopy_top_m) || !std::isfinite(row.east_m) || !std::isfinite(row.north_m)) continue;
+    if (!std::isfinite(row.east_m) || !std::isfinite(row.north_m)) continue;
     const double cx = std::floor((row.east_m - grid.origin_east_m) / grid.resolution_m);
     const double cy = std::floor((row.north_m - grid.origin_north_m) / grid.resolution_m);
     if (cx < 0.0 || cy < 0.0 || cx >= grid.width_cells || cy >= grid.height_cells) continue;
-    const float truth =
-        grid.canopy_top_m[static_cast<std::size_t>(cy) * grid.width_cells + static_cast<std::size_t>(cx)];
-    if (!std::isfinite(truth)) continue;
-    sum += std::abs(row.canopy_top_m - static_cast<double>(truth));
-    ++r.cells;
+    const std::size_t i = static_cast<std::size_t>(cy) * grid.width_cells + static_cast<std::size_t>(cx);
+    const double top = grid.canopy_top_m[i];
+    if (std::isfinite(row.canopy_top_m) && std::isfinite(top)) {
+      sum_top += std::abs(row.canopy_top_m - top);
+      bias_top += row.canopy_top_m - top;
+      ++r.cells;
+    }
+    if (!grade_clearance) continue;
+    const double clear = grid.clearance_m[i];
+    if (std::isfinite(row.clearance_m) && std::isfinite(clear) && grid.ground_m[i] <= kWaterGroundM) {
+      sum_clear += std::abs(row.clearance_m - clear);
+      bias_clear += row.clearance_m - clear;
+      ++r.clearance_cells;
+    }
   }
-  if (r.cells > 0) r.canopy_height_mae_m = sum / static_cast<double>(r.cells);
+  if (r.cells > 0) {
+    r.canopy_height_mae_m = sum_top / static_cast<double>(r.cells);
+    r.canopy_height_bias_m = bias_top / static_cast<double>(r.cells);
+  }
+  if (r.clearance_cells > 0) {
+    r.clearance_mae_m = sum_clear / static_cast<double>(r.clearance_cells);
+    r.clearance_bias_m = bias_clear / static_cast<double>(r.clearance_cells);
+  }
   return r;
 }
 

@@ -213,16 +213,28 @@ struct CanopyGrid {  // a GtCanopyGrid
   double resolution_m = 0.0;
   std::uint32_t width_cells = 0, height_cells = 0;
   std::vector<float> canopy_top_m;  // row-major from the south row; NaN = none
+  std::vector<float> clearance_m;   // lowest object above the ground; NaN = none (empty: not graded)
+  std::vector<float> ground_m;      // terrain height, 0 on water (empty: clearance not graded)
 };
+// A truth cell is water when its ground is at most this high: only there are
+// the two clearances the same quantity (on a bank the map's lowest occupied
+// bin above the water is the terrain itself, the truth's the lowest object
+// above the terrain).
+inline constexpr double kWaterGroundM = 0.01;
 struct CanopyRow {  // one line of products/canopy_height.csv (corridor_m is not graded)
   double east_m = 0.0, north_m = 0.0, canopy_top_m = 0.0, clearance_m = 0.0;
 };
-// canopy_height_mae_m = mean |row.canopy_top_m - gt canopy_top_m of the grid
-// cell containing (east, north)| over rows inside the grid where both are finite;
-// canopy_cells = rows used.
+// For each row inside the grid, the truth cell holding (east, north):
+//   canopy_height_mae_m / _bias_m  mean |row - truth| / mean (row - truth) of
+//                                  canopy_top_m where both are finite (cells);
+//   clearance_mae_m / _bias_m      the same of clearance_m where both are finite
+//                                  and the truth cell is water (clearance_cells).
+// Bias < 0: seen too low. From under the canopy the laser sees the crowns'
+// undersides and sides, not their tops, so canopy height is biased low.
 struct CanopyResult {
-  std::optional<double> canopy_height_mae_m;
-  std::size_t cells = 0;
+  std::optional<double> canopy_height_mae_m, canopy_height_bias_m;
+  std::optional<double> clearance_mae_m, clearance_bias_m;
+  std::size_t cells = 0, clearance_cells = 0;
 };
 CanopyResult canopy_error(std::span<const CanopyRow> rows, const CanopyGrid& grid);
 

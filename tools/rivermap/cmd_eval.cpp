@@ -36,7 +36,11 @@ truth is absent is reported as n/a (and left out of the JSON).
                                      rt/perception/river_probability vs rt/gt/river_mask
   river_map_iou, bank_error_m        rt/maps/river_tile vs rt/gt/river_centerline
   width_mae_m, width_stations, width_stations_unobserved   products/river_width.csv
-  canopy_height_mae_m, canopy_cells  products/canopy_height.csv vs rt/gt/canopy_grid
+  canopy_height_mae_m, canopy_height_bias_m, canopy_cells
+                                     products/canopy_height.csv vs rt/gt/canopy_grid
+  clearance_mae_m, clearance_bias_m, clearance_cells
+                                     the same over water cells (gt ground 0): the
+                                     lowest occupied height vs the lowest object
   thin_obstacles_detected, thin_obstacles_total   rt/perception/registered_cloud vs rt/gt/obstacles
   limit_violations, limit_messages   rt/safety/velocity_limits vs true state and rt/gt/obstacles
   deadline_misses                    from summary.json
@@ -194,7 +198,8 @@ Status read_truth(const std::string& path, Truth& t) {
     } else if (item.topic == msgs::TopicId::gt_canopy_grid) {
       if (Status st = decode(&canopy); !st) return st;
       t.canopy = eval::CanopyGrid{canopy.origin_east_m(), canopy.origin_north_m(), canopy.resolution_m(),
-                                  canopy.width_cells(),   canopy.height_cells(),   canopy.canopy_top_m()};
+                                  canopy.width_cells(),   canopy.height_cells(),   canopy.canopy_top_m(),
+                                  canopy.clearance_m(),   canopy.ground_m()};
     }
   }
   if (Status st = in.status(); !st) return Status(st.code(), path + ": " + st.message());
@@ -421,7 +426,14 @@ int cmd_eval(const std::vector<std::string>& args) {
     if (canopy_rows && truth.canopy) c = eval::canopy_error(*canopy_rows, *truth.canopy);
     add("canopy_height_mae_m", c ? c->canopy_height_mae_m : std::nullopt,
         why.empty() ? "no canopy cell with both heights" : why);
+    add("canopy_height_bias_m", c ? c->canopy_height_bias_m : std::nullopt,
+        why.empty() ? "no canopy cell with both heights" : why);
     add("canopy_cells", c ? count(c->cells) : std::nullopt, why, true);
+    add("clearance_mae_m", c ? c->clearance_mae_m : std::nullopt,
+        why.empty() ? "no water cell with both clearances" : why);
+    add("clearance_bias_m", c ? c->clearance_bias_m : std::nullopt,
+        why.empty() ? "no water cell with both clearances" : why);
+    add("clearance_cells", c ? count(c->clearance_cells) : std::nullopt, why, true);
   }
   {
     const std::string why = clouds == 0             ? "no rt/perception/registered_cloud"

@@ -228,19 +228,58 @@ TEST(EvalWidth, MaeOverMatchedObservedStations) {
 
 TEST(EvalCanopy, MaeOverCellsWhereBothAreFinite) {
   const float nanf = std::numeric_limits<float>::quiet_NaN();
-  const CanopyGrid grid{0.0, 0.0, 2.0, 3, 2, {1, 2, 3, 4, 5, nanf}};
+  const CanopyGrid grid{0.0, 0.0, 2.0, 3, 2, {1, 2, 3, 4, 5, nanf}, {}, {}};
   const auto rows = parse_canopy_csv(
       "east_m,north_m,canopy_top_m,clearance_m,corridor_m\n"
-      "1,1,1.5,nan,nan\n"  // cell (0, 0) = 1: 0.5
+      "1,1,1.5,nan,nan\n"  // cell (0, 0) = 1: +0.5
       "5,3,3,1,1\n"        // cell (2, 1): no canopy, skipped
-      "3,3,6,nan,2\n"      // cell (1, 1) = 5: 1.0
+      "3,3,6,nan,2\n"      // cell (1, 1) = 5: +1.0
       "1,1,nan,nan,nan\n"  // no estimate, skipped
       "100,1,2,1,1\n");    // outside the grid, skipped
   ASSERT_TRUE(rows) << rows.status().to_string();
   const CanopyResult r = canopy_error(*rows, grid);
   ASSERT_TRUE(r.canopy_height_mae_m);
   EXPECT_DOUBLE_EQ(*r.canopy_height_mae_m, 0.75);
+  EXPECT_DOUBLE_EQ(*r.canopy_height_bias_m, 0.75);
   EXPECT_EQ(r.cells, 2u);
+  // A grid without clearance and ground grades no clearance.
+  EXPECT_FALSE(r.clearance_mae_m);
+  EXPECT_EQ(r.clearance_cells, 0u);
+}
+
+TEST(EvalCanopy, ClearanceIsGradedOnWaterCellsOnlyAndTheBiasKeepsItsSign) {
+  const float nanf = std::numeric_limits<float>::quiet_NaN();
+  // 2 x 2 cells of 1 m; cell (1, 1) is a bank 1.5 m high.
+  const CanopyGrid grid{0.0, 0.0, 1.0, 2, 2, {12, nanf, 10, 8}, {4, nanf, 5, 2}, {0, 0, 0, 1.5}};
+  const auto rows = parse_canopy_csv(
+      "east_m,north_m,canopy_top_m,clearance_m,corridor_m\n"
+      "0.5,0.5,12.25,4,nan\n"  // (0, 0): top +0.25, clearance 0
+      "1.5,0.5,9,9,nan\n"      // (1, 0): no truth of either
+      "0.5,1.5,11,6,nan\n"     // (0, 1): top +1, clearance +1
+      "1.5,1.5,7,1,nan\n"      // (1, 1): top -1; a bank cell: clearance not graded
+      "0.5,0.5,nan,3,nan\n");  // (0, 0) again without a top: clearance -1
+  ASSERT_TRUE(rows) << rows.status().to_string();
+  const CanopyResult r = canopy_error(*rows, grid);
+  ASSERT_TRUE(r.canopy_height_mae_m && r.clearance_mae_m);
+  EXPECT_EQ(r.cells, 3u);
+  EXPECT_NEAR(*r.canopy_height_mae_m, (0.25 + 1.0 + 1.0) / 3.0, 1e-12);
+  EXPECT_NEAR(*r.canopy_height_bias_m, (0.25 + 1.0 - 1.0) / 3.0, 1e-12);
+  EXPECT_EQ(r.clearance_cells, 3u);
+  EXPECT_NEAR(*r.clearance_mae_m, (0.0 + 1.0 + 1.0) / 3.0, 1e-12);
+  EXPECT_NEAR(*r.clearance_bias_m, (0.0 + 1.0 - 1.0) / 3.0, 1e-12);
+  // An injected +0.5 m error on every clearance moves the bias by exactly that.
+  std::vector<CanopyRow> shifted = *rows;
+  for (CanopyRow& row : shifted) row.clearance_m += 0.5;
+  const CanopyResult s = canopy_error(shifted, grid);
+  ASSERT_TRUE(s.clearance_bias_m);
+  EXPECT_NEAR(*s.clearance_bias_m, *r.clearance_bias_m + 0.5, 1e-12);
+  EXPECT_NEAR(*s.clearance_mae_m, (0.5 + 1.5 + 0.5) / 3.0, 1e-12);
+  // A truth grid whose clearance layer has the wrong size grades the canopy only.
+  CanopyGrid bad = grid;
+  bad.clearance_m.pop_back();
+  const CanopyResult b = canopy_error(*rows, bad);
+  EXPECT_TRUE(b.canopy_height_mae_m);
+  EXPECT_FALSE(b.clearance_mae_m);
 }
 
 TEST(EvalThinObstacles, CountsPassedThinObstaclesAndThoseWithAPointNearTheSurface) {

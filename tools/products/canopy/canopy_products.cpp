@@ -321,69 +321,6 @@ std::size_t OctreeBuilder::occupied_leaves() const {
   return n;
 }
 
-CanopyTruthComparison compare_canopy_with_truth(const CanopyRaster& r, const msg::GtCanopyGrid& g) {
-  CanopyTruthComparison out;
-  const std::size_t cells = static_cast<std::size_t>(g.width_cells()) * g.height_cells();
-  if (!(g.resolution_m() > 0) || g.canopy_top_m().size() != cells || g.clearance_m().size() != cells ||
-      g.ground_m().size() != cells) {
-    return out;
-  }
-  double sum_top = 0.0, sum_clear = 0.0, bias_top = 0.0, bias_clear = 0.0;
-  for (std::uint32_t y = 0; y < r.height_cells; ++y) {
-    for (std::uint32_t x = 0; x < r.width_cells; ++x) {
-      const std::size_t i = static_cast<std::size_t>(y) * r.width_cells + x;
-      if (r.state[i] == CanopyRaster::kNoTile || r.state[i] == msg::CANOPY_CELL_UNOBSERVED) continue;
-      const double e = r.origin_east_m + (x + 0.5) * r.resolution_m;
-      const double n = r.origin_north_m + (y + 0.5) * r.resolution_m;
-      const double gx = std::floor((e - g.origin_east_m()) / g.resolution_m());
-      const double gy = std::floor((n - g.origin_north_m()) / g.resolution_m());
-      if (gx < 0 || gy < 0 || gx >= g.width_cells() || gy >= g.height_cells()) continue;
-      const std::size_t gi = static_cast<std::size_t>(gy) * g.width_cells() + static_cast<std::size_t>(gx);
-      const float top = g.canopy_top_m()[gi], clear = g.clearance_m()[gi];
-      if (std::isfinite(top)) ++out.truth_canopy_cells_observed;
-      if (std::isfinite(top) && std::isfinite(r.canopy_top_m[i])) {
-        sum_top += std::abs(static_cast<double>(r.canopy_top_m[i]) - top);
-        bias_top += static_cast<double>(r.canopy_top_m[i]) - top;
-        ++out.canopy_cells;
-      }
-      if (std::isfinite(clear) && std::isfinite(r.clearance_m[i]) &&
-          g.ground_m()[gi] <= CanopyTruthComparison::kWaterGroundM) {
-        sum_clear += std::abs(static_cast<double>(r.clearance_m[i]) - clear);
-        bias_clear += static_cast<double>(r.clearance_m[i]) - clear;
-        ++out.clearance_cells;
-      }
-    }
-  }
-  if (out.canopy_cells > 0) {
-    out.canopy_height_mae_m = sum_top / static_cast<double>(out.canopy_cells);
-    out.canopy_height_bias_m = bias_top / static_cast<double>(out.canopy_cells);
-  }
-  if (out.clearance_cells > 0) {
-    out.clearance_mae_m = sum_clear / static_cast<double>(out.clearance_cells);
-    out.clearance_bias_m = bias_clear / static_cast<double>(out.clearance_cells);
-  }
-  return out;
-}
-
-Result<msg::GtCanopyGrid> read_truth_canopy_grid(const std::string& input_mcap) {
-  record::McapInput in;
-  if (Status st = in.open(input_mcap); !st) return Status(st.code(), input_mcap + ": " + st.message());
-  msg::GtCanopyGrid grid;
-  bool found = false;
-  runtime::InputSource::Item item{};
-  while (in.next(item)) {
-    if (item.topic != msgs::TopicId::gt_canopy_grid) continue;
-    const msgs::TopicInfo& info = msgs::topic_info(item.topic);
-    if (Status st = info.codec->deserialize(item.cdr, &grid); !st) {
-      return Status(st.code(), input_mcap + ": " + std::string(info.name) + ": " + st.message());
-    }
-    found = true;
-  }
-  if (Status st = in.status(); !st) return Status(st.code(), input_mcap + ": " + st.message());
-  if (!found) return Status(ErrorCode::kNotFound, input_mcap + ": no rt/gt/canopy_grid");
-  return grid;
-}
-
 namespace {
 // Collects the tiles an offline canopy_map publishes.
 class MosaicSink final : public runtime::OutputSink {

@@ -37,7 +37,7 @@
 // peak, almost all of it the octree (without it: 1.1 s, 0.27 GB). Against
 // rt/gt/canopy_grid: clearance MAE 0.64 m over 9,848 water cells; canopy
 // height MAE 12.4 m (bias -12.3 m): the crowns' tops are not visible from
-// under them (see compare_canopy_with_truth).
+// under them. `rivermap eval` grades these products (tools/eval, canopy_error).
 //
 // Every file is written atomically: to ".<name>.tmp-<pid>" in the output
 // directory, then renamed; an error (unwritable directory, full disk) removes
@@ -151,31 +151,6 @@ class OctreeBuilder {
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };
-
-// Canopy map against the simulator's rt/gt/canopy_grid. For each cell of the
-// raster with a finite estimate, the truth cell holding its centre:
-//   canopy_height_mae_m  mean |canopy_top_m - gt canopy_top_m| where both are finite
-//   clearance_mae_m      mean |clearance_m - gt clearance_m| where both are finite
-//                        and the truth cell is water (gt ground_m <= kWaterGroundM):
-//                        on a bank our lowest occupied bin is the terrain, while
-//                        the truth's clearance is the lowest object above it
-// From under the canopy the laser sees the crowns' undersides, not their
-// tops: canopy_top_m is the highest surface seen, and the truth's crown tops
-// (spheres in the simulator) lie up to a crown diameter above it; the bias
-// says how much.
-struct CanopyTruthComparison {
-  static constexpr double kWaterGroundM = 0.01;
-  std::optional<double> canopy_height_mae_m;
-  std::optional<double> clearance_mae_m;
-  std::optional<double> canopy_height_bias_m;  // mean (ours - truth) over the same cells: < 0 = seen too low
-  std::optional<double> clearance_bias_m;
-  std::size_t canopy_cells = 0, clearance_cells = 0;
-  std::size_t truth_canopy_cells_observed = 0;  // truth has canopy and our cell was observed
-};
-CanopyTruthComparison compare_canopy_with_truth(const CanopyRaster& r, const msg::GtCanopyGrid& truth);
-
-// The last rt/gt/canopy_grid of a recording (kNotFound when it has none).
-Result<msg::GtCanopyGrid> read_truth_canopy_grid(const std::string& input_mcap);
 
 struct CanopyProductOptions {
   double cloud_voxel_m = 0.2;               // [m] voxel filter of cloud.ply

@@ -185,52 +185,6 @@ TEST_F(CanopyProductsTest, TheCsvHoldsEveryCellOfTheTilesAndTheLaterVersionWinsW
   EXPECT_FALSE(fs::exists(dir_ / "products" / "cloud.ply"));
 }
 
-TEST_F(CanopyProductsTest, TheTruthComparisonMatchesTheHandComputation) {
-  CanopyMosaic m;
-  msg::CanopyMapTile t = empty_tile(0, 0);
-  const auto set = [&](std::size_t i, float top, float clear) {
-    t.state()[i] = msg::CANOPY_CELL_OCCUPIED, t.canopy_top_m()[i] = top, t.clearance_m()[i] = clear;
-  };
-  set(0, 12.25f, 4.0f);                          // centre (0.25, 0.25) -> truth cell (0, 0)
-  set(2, 9.0f, 9.0f);                            // (1.25, 0.25) -> (1, 0): no truth there
-  set(2 * 32, 11.0f, 6.0f);                      // (0.25, 1.25) -> (0, 1)
-  set(2 * 32 + 2, 7.0f, 1.0f);                   // (1.25, 1.25) -> (1, 1): a bank cell
-  t.state()[1] = msg::CANOPY_CELL_FREE;          // observed, nothing: counts only as observed
-  m.add(t);
-  msg::GtCanopyGrid g;
-  g.origin_east_m(0), g.origin_north_m(0), g.resolution_m(1.0f), g.width_cells(2), g.height_cells(2);
-  g.canopy_top_m({12.0f, NAN, 10.0f, 8.0f});
-  g.clearance_m({4.0f, NAN, 5.0f, 2.0f});
-  g.ground_m({0.0f, 0.0f, 0.0f, 1.5f});
-  const CanopyTruthComparison c = compare_canopy_with_truth(m.raster(), g);
-  // canopy: |12.25-12| + |11-10| + |7-8| over 3 cells; clearance: |4-4| + |6-5| over the 2 water cells.
-  ASSERT_TRUE(c.canopy_height_mae_m.has_value());
-  EXPECT_NEAR(*c.canopy_height_mae_m, (0.25 + 1.0 + 1.0) / 3.0, 1e-6);
-  EXPECT_EQ(c.canopy_cells, 3u);
-  ASSERT_TRUE(c.clearance_mae_m.has_value());
-  EXPECT_NEAR(*c.clearance_mae_m, 0.5, 1e-6);
-  EXPECT_EQ(c.clearance_cells, 2u);
-  EXPECT_NEAR(*c.canopy_height_bias_m, (0.25 + 1.0 - 1.0) / 3.0, 1e-6);
-  EXPECT_NEAR(*c.clearance_bias_m, 0.5, 1e-6);
-  EXPECT_EQ(c.truth_canopy_cells_observed, 4u);  // cells 0, 1 (free, truth 12), 64 and 66
-  // A malformed truth grid gives no numbers.
-  g.width_cells(3);
-  EXPECT_FALSE(compare_canopy_with_truth(m.raster(), g).canopy_height_mae_m.has_value());
-}
-
-TEST_F(CanopyProductsTest, TheTruthGridIsReadFromTheInputRecording) {
-  msg::GtCanopyGrid g;
-  g.timestamp(t_);
-  g.resolution_m(1.0f), g.width_cells(1), g.height_cells(1);
-  g.canopy_top_m({12.0f}), g.clearance_m({4.0f}), g.ground_m({0.0f});
-  ASSERT_TRUE(writer_.write(msgs::topics::gt_canopy_grid, g).is_ok());
-  ASSERT_TRUE(writer_.close().is_ok());
-  Result<msg::GtCanopyGrid> r = read_truth_canopy_grid((dir_ / "outputs.mcap").string());
-  ASSERT_TRUE(r.is_ok()) << r.status().to_string();
-  EXPECT_FLOAT_EQ(r->canopy_top_m()[0], 12.0f);
-  EXPECT_EQ(read_truth_canopy_grid((dir_ / "missing.mcap").string()).status().code() == ErrorCode::kOk, false);
-}
-
 TEST(CanopyMosaic, TilesFarApartAreRefusedNotAllocated) {
   CanopyMosaic m;
   m.add(empty_tile(0, 0));
