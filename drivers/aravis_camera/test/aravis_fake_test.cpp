@@ -692,9 +692,15 @@ TEST_F(FakeInterface, InProcessCameraStreamsTheRampAtTheFrameRate) {
   EXPECT_STREQ(rig.driver->settings().model.data(), "Fake");
   ASSERT_TRUE(rig.frames(1, 3000 * kSlack));
   const std::size_t first = rig.kept.size();
-  rig.poll_for(1500);
+  constexpr double kWindow_ms = 1500.0, kExpected = 30.0, kTolerance = 3.0;  // 20 Hz
+  rig.poll_for(kWindow_ms);
   const std::size_t n = rig.kept.size() - first;
-  EXPECT_NEAR(static_cast<double>(n), 30.0, std::max(2.0, 3.0 * kSlack));
+  // Aravis' fake makes its frames on its own thread from the wall clock: on
+  // a loaded machine it makes fewer, never more. Under a sanitizer beside
+  // other tests (a TSan CI run saw 22; 14-17 here with 3 busy loops on the 2
+  // cores) only a loose lower bound holds: the rate is checked in release.
+  EXPECT_LE(static_cast<double>(n), kExpected + kTolerance);
+  EXPECT_GE(static_cast<double>(n), kSlack > 1.0 ? kExpected / (2.0 * kSlack) : kExpected - kTolerance);
   for (const Kept& k : rig.kept) {
     EXPECT_EQ(k.ramp_errors, 0u) << "frame " << k.meta.device_frame_id;
     EXPECT_EQ(k.width, kFakeSide);
