@@ -28,7 +28,8 @@ add_subdirectory(flight)
 
 if(RIVERMAP_BUILD_TESTS)
   rivermap_test(atomic_file_test SOURCES core/test/atomic_file_test.cpp DEPS rivermap_core)
-  rivermap_test(runtime_test SOURCES runtime/test/replay_scheduler_test.cpp runtime/test/rate_gate_test.cpp DEPS rivermap_runtime)
+  rivermap_test(runtime_test SOURCES runtime/test/replay_scheduler_test.cpp runtime/test/rate_gate_test.cpp
+                runtime/test/latency_histogram_test.cpp DEPS rivermap_runtime)
   rivermap_test(fixed_pool_test THREADED SOURCES runtime/test/fixed_pool_test.cpp DEPS rivermap_runtime)
   rivermap_test(record_test SOURCES record/test/recording_test.cpp DEPS rivermap_record)
 endif()

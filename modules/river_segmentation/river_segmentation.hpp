@@ -54,7 +54,9 @@
 // patch descriptors, GMM/SVM buffers, the reservoir, the output message (0.8 MB).
 // After configure nothing allocates (tests: test::AllocationScope); OpenCV writes
 // only into headers over these buffers (the pointer is checked after each call),
-// and cv::setNumThreads(0) keeps its work on the perception thread.
+// and cv::setNumThreads(0) keeps its work on its thread: kMapping, since it
+// feeds only the 2 Hz river map, and its 60-300 ms steps would hold back
+// visual odometry on the perception thread.
 #pragma once
 
 #include <array>
@@ -149,7 +151,7 @@ class RiverSegmentation final : public runtime::Module {
   };
 
   runtime::ModuleSpec spec() const override {
-    return {.name = "river_segmentation", .thread = runtime::ThreadClass::kPerception,
+    return {.name = "river_segmentation", .thread = runtime::ThreadClass::kMapping,
             .memory_budget_bytes = 40u * 1024u * 1024u};
   }
   Status configure(runtime::ModuleContext& ctx) override;

@@ -31,7 +31,10 @@
 //                                         accumulated_* chains the messages that advanced the
 //                                         reference (debugging only; the graph estimator owns
 //                                         rt/estimation/pose).
-// Rate: every pair (5-15 Hz); thread kEstimation.
+// Rate: every pair (5-15 Hz); thread kPerception, not the estimator's: there
+// its 40-140 ms steps held back the IMU propagation
+// (rt/estimation/pose_highrate) that the laser registration waits for, and
+// with it every scan's velocity limits (docs/architecture.md, timing).
 //
 // Faults (report_fault; status in the message; the motion is the filter's prediction with
 // its grown covariance, never NaN):
@@ -129,7 +132,7 @@ class StereoVo final : public runtime::Module {
   };
 
   runtime::ModuleSpec spec() const override {
-    return {.name = "stereo_vo", .thread = runtime::ThreadClass::kEstimation,
+    return {.name = "stereo_vo", .thread = runtime::ThreadClass::kPerception,
             .memory_budget_bytes = 64u * 1024u * 1024u};
   }
   Status configure(runtime::ModuleContext& ctx) override;

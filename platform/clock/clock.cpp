@@ -16,6 +16,8 @@ TimeNs monotonic_ns() {
 
 SteadyClock::SteadyClock(TimeNs mission_now_ns) : offset_ns_(mission_now_ns - monotonic_ns()) {}
 
+void SteadyClock::reset(TimeNs mission_now_ns) { offset_ns_ = mission_now_ns - monotonic_ns(); }
+
 TimeNs SteadyClock::now_ns() const { return monotonic_ns() + offset_ns_; }
 
 void SteadyClock::sleep_until(TimeNs t_ns) const {

@@ -30,6 +30,10 @@ class SteadyClock final : public Clock {
   // The clock reads mission_now_ns at construction and then advances with
   // CLOCK_MONOTONIC.
   explicit SteadyClock(TimeNs mission_now_ns);
+  // Reads mission_now_ns from now on. Only while no other thread reads the
+  // clock: a flight session sets it after configuring (which can take
+  // seconds), just before the module threads start.
+  void reset(TimeNs mission_now_ns);
   TimeNs now_ns() const override;
   // Blocks the calling thread until the clock reads at least t_ns.
   void sleep_until(TimeNs t_ns) const;

@@ -3,9 +3,11 @@
 #include <pthread.h>
 #include <sched.h>
 #include <sys/mman.h>
+#include <time.h>
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <condition_variable>
 #include <cstdio>
@@ -30,7 +32,28 @@ constexpr TimeNs kNever = std::numeric_limits<TimeNs>::max();
 // Stack touched at thread start so that its pages are committed (and, with
 // mlockall, locked) before the first step.
 constexpr std::size_t kStackPrefaultBytes = 64 * 1024;
+
+// CPU time of the calling thread [ns]: what a step costs, apart from the time
+// it was preempted (the wall-clock cycle time includes that).
+std::uint64_t thread_cpu_ns() {
+  timespec ts{};
+  if (clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts) != 0) return 0;
+  return static_cast<std::uint64_t>(ts.tv_sec) * static_cast<std::uint64_t>(kNsPerSecond) +
+         static_cast<std::uint64_t>(ts.tv_nsec);
+}
 }  // namespace
+
+bool enter_driver_priority() {
+  sched_param sp{};
+  sp.sched_priority = kDriverFifoPriority;
+  return pthread_setschedparam(pthread_self(), SCHED_FIFO, &sp) == 0;
+}
+
+void leave_driver_priority() {
+  sched_param sp{};
+  sp.sched_priority = 0;
+  (void)pthread_setschedparam(pthread_self(), SCHED_OTHER, &sp);  // lowering needs no privilege
+}
 
 struct FlightRuntime::Impl {
   struct Executor;
@@ -41,10 +64,11 @@ struct FlightRuntime::Impl {
     runtime::ModuleSpec spec{};
     Executor* exec = nullptr;
     runtime::HealthState health;  // guarded by exec->mutex
+    ModuleTiming timing;          // guarded by exec->mutex
     TimeNs last_miss_log_ns = 0;
 
     const Clock& clock() const override { return impl->clock; }
-    Result<runtime::PublisherPort*> advertise(msgs::TopicId topic) override { return impl->advertise(topic); }
+    Result<runtime::PublisherPort*> advertise(msgs::TopicId topic) override { return impl->advertise(*this, topic); }
     Status subscribe(msgs::TopicId topic, std::size_t depth, runtime::ErasedHandler handler) override {
       return impl->subscribe(*this, topic, depth, std::move(handler));
     }
@@ -99,17 +123,32 @@ struct FlightRuntime::Impl {
     bool started = false;
   };
 
+  // Called on the owner's executor thread, from its steps.
   class Port final : public runtime::PublisherPort {
    public:
-    Port(Impl& impl, msgs::TopicId topic) : impl_(impl), topic_(topic) {}
+    Port(Impl& impl, msgs::TopicId topic, ModuleSlot& owner, OutputTiming& timing)
+        : impl_(impl), topic_(topic), owner_(owner), timing_(timing) {}
     Status publish(void* msg) override {
-      msgs::topic_info(topic_).codec->set_timestamp(msg, impl_.clock.now_ns());
+      const msgs::TopicCodec& codec = *msgs::topic_info(topic_).codec;
+      const TimeNs now = impl_.clock.now_ns();
+      codec.set_timestamp(msg, now);
+      const std::uint64_t sample = codec.timestamp_sample(msg);
+      if (impl_.timing_on.load(std::memory_order_relaxed)) {
+        std::lock_guard<std::mutex> lock(owner_.exec->mutex);
+        if (sample == 0 || sample > now) {
+          ++timing_.unstamped;
+        } else {
+          timing_.latency.add(now - sample);
+        }
+      }
       return impl_.participant.publish(topic_, msg);
     }
 
    private:
     Impl& impl_;
     msgs::TopicId topic_;
+    ModuleSlot& owner_;
+    OutputTiming& timing_;
   };
 
   Impl(const config::Config& cfg, dds::Participant& p, const SteadyClock& c, FlightOptions o)
@@ -131,13 +170,24 @@ struct FlightRuntime::Impl {
     return *executors.back();
   }
 
-  Result<runtime::PublisherPort*> advertise(msgs::TopicId topic) {
+  Result<runtime::PublisherPort*> advertise(ModuleSlot& owner, msgs::TopicId topic) {
     if (configured) return Status(ErrorCode::kInternal, "advertise after configure");
+    ModuleTiming& t = owner.timing;
+    std::size_t k = 0;
+    while (k < t.output_count && t.outputs[k].topic != topic) ++k;
+    if (k == t.output_count) {
+      if (k == kMaxTimedOutputs) {
+        return Status(ErrorCode::kInvalidArgument, std::string(owner.spec.name) + ": more than " +
+                                                       std::to_string(kMaxTimedOutputs) + " output topics");
+      }
+      t.outputs[k].topic = topic;
+      ++t.output_count;
+    }
     runtime::RuntimeAllocationScope dds_entities;
     Status st = participant.ensure_writer(topic);
     if (!st) return st;
     if (std::find(produced.begin(), produced.end(), topic) == produced.end()) produced.push_back(topic);
-    ports.push_back(std::make_unique<Port>(*this, topic));
+    ports.push_back(std::make_unique<Port>(*this, topic, owner, t.outputs[k]));
     return static_cast<runtime::PublisherPort*>(ports.back().get());
   }
 
@@ -184,14 +234,24 @@ struct FlightRuntime::Impl {
     return st;
   }
 
-  void join_threads() {
+  // Every executor ends after its step in progress. A DDS call may wait for
+  // a lock that an executor thread holds, and that thread may be starved by
+  // a busier one of higher priority on its core until that one stops; so
+  // stop them all before any DDS call (unsubscribe) that could wait.
+  void request_stop() {
     for (auto& ex : executors) {
-      if (!ex->started) continue;
       {
         std::lock_guard<std::mutex> lock(ex->mutex);
         ex->stop = true;
       }
       ex->cv.notify_all();
+    }
+  }
+
+  void join_threads() {
+    request_stop();
+    for (auto& ex : executors) {
+      if (!ex->started) continue;
       pthread_join(ex->thread, nullptr);
       ex->started = false;
     }
@@ -214,9 +274,13 @@ struct FlightRuntime::Impl {
   }
 
   // Caller holds ex.mutex.
-  void account_step(Executor& ex, ModuleSlot& slot, TimeNs cycle_ns, TimeNs lateness_ns) {
+  void account_step(Executor& ex, ModuleSlot& slot, TimeNs cycle_ns, std::uint64_t cpu_ns, TimeNs lateness_ns) {
     slot.health.record_step(cycle_ns);
-    slot.health.record_cpu(cycle_ns);  // the executor's step time (its thread runs nothing else meanwhile)
+    slot.health.record_cpu(cpu_ns);
+    if (timing_on.load(std::memory_order_relaxed)) {
+      slot.timing.cycle.add(cycle_ns);
+      slot.timing.cpu_ns += cpu_ns;
+    }
     if (cycle_ns <= ex.entry->period_ns && lateness_ns <= ex.entry->period_ns) return;
     ++slot.health.deadline_misses;
     const TimeNs now = clock.now_ns();
@@ -289,11 +353,13 @@ struct FlightRuntime::Impl {
         --ex.count;
         lock.unlock();
         const TimeNs t0 = clock.now_ns();
+        const std::uint64_t c0 = thread_cpu_ns();
         item.sub->handler(item.sub->slots[item.slot]);
+        const std::uint64_t dc = thread_cpu_ns() - c0;
         const TimeNs dt = clock.now_ns() - t0;
         lock.lock();
         item.sub->free.push_back(item.slot);
-        account_step(ex, *item.sub->owner, dt, 0);
+        account_step(ex, *item.sub->owner, dt, dc, 0);
         continue;
       }
       const TimeNs now = clock.now_ns();
@@ -302,10 +368,12 @@ struct FlightRuntime::Impl {
         const TimeNs due = t.next_due_ns;
         lock.unlock();
         const TimeNs t0 = clock.now_ns();
+        const std::uint64_t c0 = thread_cpu_ns();
         t.handler(due);
+        const std::uint64_t dc = thread_cpu_ns() - c0;
         const TimeNs dt = clock.now_ns() - t0;
         lock.lock();
-        account_step(ex, *t.owner, dt, t0 - due);
+        account_step(ex, *t.owner, dt, dc, t0 - due);
         // A fixed-rate timer: the next tick keeps the phase; ticks missed
         // while late are skipped, not run in a burst.
         t.next_due_ns = due + t.period_ns;
@@ -331,7 +399,9 @@ struct FlightRuntime::Impl {
   dds::Participant& participant;
   const SteadyClock& clock;
   FlightOptions options;
+  std::atomic<bool> timing_on{true};
   bool configured = false;
+  bool memory_locked = false;
   bool started = false;
   bool stopped = false;
   std::vector<std::unique_ptr<ModuleSlot>> modules;
@@ -363,6 +433,7 @@ void FlightRuntime::add_module(runtime::Module& module) {
   slot->module = &module;
   slot->spec = module.spec();
   slot->exec = &impl_->executor_for(slot->spec.thread);
+  slot->timing.thread = *slot->exec->entry;
   slot->exec->modules.push_back(slot.get());
   impl_->modules.push_back(std::move(slot));
 }
@@ -381,14 +452,23 @@ Status FlightRuntime::configure() {
   return Status::ok();
 }
 
+void FlightRuntime::end_timing() { impl_->timing_on.store(false, std::memory_order_relaxed); }
+
+void FlightRuntime::lock_memory() {
+  Impl& im = *impl_;
+  if (im.memory_locked || !im.options.realtime) return;
+  im.memory_locked = true;
+  if (mlockall(MCL_CURRENT | MCL_FUTURE) != 0) {
+    im.note("mlockall refused (" + std::string(std::strerror(errno)) + ", needs CAP_IPC_LOCK): memory may be paged");
+  }
+}
+
 Status FlightRuntime::start() {
   Impl& im = *impl_;
   if (!im.configured) return Status(ErrorCode::kInternal, "start before configure");
   if (im.started) return Status(ErrorCode::kInternal, "start called twice");
   im.started = true;
-  if (im.options.realtime && mlockall(MCL_CURRENT | MCL_FUTURE) != 0) {
-    im.note("mlockall refused (" + std::string(std::strerror(errno)) + ", needs CAP_IPC_LOCK): memory may be paged");
-  }
+  lock_memory();
   im.thread_args.reserve(im.executors.size());
   for (auto& ex : im.executors) {
     im.thread_args.emplace_back(&im, ex.get());
@@ -410,7 +490,8 @@ void FlightRuntime::stop() {
   Impl& im = *impl_;
   if (im.stopped) return;
   im.stopped = true;
-  im.unsubscribe_all();
+  im.request_stop();
+  im.unsubscribe_all();  // a late sample still finds its slot: subscriptions live until ~Impl
   im.join_threads();
   for (auto& slot : im.modules) {
     if (!im.configured) break;
@@ -426,6 +507,12 @@ runtime::HealthState FlightRuntime::health(std::size_t i) const {
   Impl::ModuleSlot& slot = *impl_->modules[i];
   std::lock_guard<std::mutex> lock(slot.exec->mutex);
   return slot.health;
+}
+
+ModuleTiming FlightRuntime::timing(std::size_t i) const {
+  Impl::ModuleSlot& slot = *impl_->modules[i];
+  std::lock_guard<std::mutex> lock(slot.exec->mutex);
+  return slot.timing;
 }
 
 std::vector<std::string> FlightRuntime::notes() const {
