@@ -33,7 +33,8 @@ TEST(Cli, RealtimeRunsTheModulesOnTheirThreadsOverDds) {
   ASSERT_EQ(rivermap("run --no-products " + kMission + " --no-dds --out '" + tmpdir() + "/ref'").code, 0);
   const long expected = json_number(slurp(tmpdir() + "/ref/summary.json"), "\"inputs_delivered\": ");
   ASSERT_GT(expected, 4000);
-  const CliRun r = rivermap("run --no-products " + kMission + " --realtime --out '" + tmpdir() + "/rt'");
+  const CliRun r = rivermap("run --no-products " + kMission + " --realtime --out '" + tmpdir() + "/rt' --timing '" +
+                            tmpdir() + "/rt-timing.json'");
   ASSERT_EQ(r.code, 0) << r.out;
   EXPECT_NE(r.out.find("mode:     realtime (not deterministic)"), std::string::npos) << r.out;
   const std::string json = slurp(tmpdir() + "/rt/summary.json");
@@ -62,6 +63,33 @@ TEST(Cli, RealtimeRunsTheModulesOnTheirThreadsOverDds) {
   EXPECT_LE(accounted, ref_steps * 102 / 100) << json;
   EXPECT_EQ(rivermap("run --realtime --no-dds").code, rivermap::cli::kExitUsage);
   EXPECT_EQ(rivermap("run --realtime --speed 2").code, rivermap::cli::kExitUsage);
+
+  // The timing report: the file, the same object in summary.json, and the
+  // latency lines printed.
+  const std::string timing = slurp(tmpdir() + "/rt-timing.json");
+  ASSERT_FALSE(timing.empty());
+  EXPECT_NE(json.find("\"timing\": {"), std::string::npos) << json;
+  for (const char* name : {"sensor_watchdog", "laser_registration", "velocity_limits", "stereo_vo", "state_estimator",
+                           "river_map"}) {
+    EXPECT_NE(timing.find(std::string("{\"name\": \"") + name + "\""), std::string::npos) << name << "\n" << timing;
+  }
+  // Scan in, limits out: every limits message was stamped from its scan, and
+  // its latency quantiles are ordered and positive.
+  const std::size_t limits = timing.find("{\"topic\": \"rt/safety/velocity_limits\"");
+  ASSERT_NE(limits, std::string::npos) << timing;
+  const std::string entry = timing.substr(limits, timing.find('}', timing.find("\"latency_ns\"", limits)) - limits);
+  EXPECT_GT(json_number(entry, "\"count\": "), 100) << entry;
+  EXPECT_EQ(json_number(entry, "\"unstamped\": "), 0) << entry;
+  const long p50 = json_number(entry, "\"p50\": "), p99 = json_number(entry, "\"p99\": "),
+             max = json_number(entry, "\"max\": ");
+  EXPECT_GT(p50, 0) << entry;
+  EXPECT_LE(p50, p99) << entry;
+  EXPECT_LE(p99, max) << entry;
+  EXPECT_GT(std::stod(timing.substr(timing.find("\"process_cpu_per_mission_s\": ") + 29)), 0.0) << timing;
+  EXPECT_NE(r.out.find("latency:  velocity_limits"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("core-s per mission-second"), std::string::npos) << r.out;
+  // Only a flight run is timed.
+  EXPECT_EQ(rivermap("run " + kMission + " --timing '" + tmpdir() + "/x.json'").code, rivermap::cli::kExitUsage);
 }
 
 TEST(Cli, RecordCapturesLiveTopicsFromARun) {

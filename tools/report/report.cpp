@@ -303,6 +303,34 @@ Result<RunSummary> parse_summary(std::string_view json) {
       s.modules.push_back(std::move(ms));
     }
   }
+  if (const Json* timing = root.find("timing"); timing != nullptr) {
+    if (timing->kind != Json::Kind::kObject) return Status(ErrorCode::kCorrupt, "\"timing\" is not an object");
+    s.has_timing = true;
+    if (const Json* cpu = timing->find("process_cpu_per_mission_s"); cpu != nullptr && cpu->kind == Json::Kind::kNumber) {
+      s.process_cpu_per_mission_s = cpu->text;
+    }
+    const Json* mods = timing->find("modules");
+    if (mods != nullptr && mods->kind != Json::Kind::kArray) {
+      return Status(ErrorCode::kCorrupt, "\"timing.modules\" is not an array");
+    }
+    for (const Json& m : mods != nullptr ? mods->items : std::vector<Json>{}) {
+      const Json* outs = m.find("outputs");
+      if (m.kind != Json::Kind::kObject || outs == nullptr || outs->kind != Json::Kind::kArray) {
+        return Status(ErrorCode::kCorrupt, "a \"timing.modules\" entry has no \"outputs\" array");
+      }
+      for (const Json& o : outs->items) {
+        OutputLatency l;
+        l.module = get_string(m, "name");
+        l.topic = get_string(o, "topic");
+        const Json* q = o.find("latency_ns");
+        if (o.kind != Json::Kind::kObject || q == nullptr || q->kind != Json::Kind::kObject || !get_count(o, "count", l.count) ||
+            !get_count(*q, "p50", l.p50_ns) || !get_count(*q, "p99", l.p99_ns) || !get_count(*q, "max", l.max_ns)) {
+          return Status(ErrorCode::kCorrupt, "module \"" + l.module + "\": a timing output is malformed");
+        }
+        s.latencies.push_back(std::move(l));
+      }
+    }
+  }
   return s;
 }
 
@@ -1016,6 +1044,24 @@ Result<Inputs> load(const Options& options) {
                                                 "steps; a --realtime or fly run does), so n/a")
                                   : std::string()) +
                     ".</p>");
+    if (in.summary.has_timing) {
+      std::string l = "<table><tr><th>module</th><th>output topic</th><th>messages</th><th>latency p50 [ms]</th>"
+                      "<th>p99 [ms]</th><th>max [ms]</th></tr>";
+      for (const OutputLatency& o : in.summary.latencies) {
+        if (o.count == 0) continue;
+        l += "<tr><td>" + html_escape(o.module) + "</td><td>" + html_escape(o.topic) + "</td><td>" +
+             std::to_string(o.count) + "</td><td>" + format("%.3f", static_cast<double>(o.p50_ns) / kNsPerMs) +
+             "</td><td>" + format("%.3f", static_cast<double>(o.p99_ns) / kNsPerMs) + "</td><td>" +
+             format("%.3f", static_cast<double>(o.max_ns) / kNsPerMs) + "</td></tr>";
+      }
+      sec.body_html += l + "</table><p class=\"caption\">Latency from each output's capture time (timestamp_sample) "
+                           "to its publication, on the mission clock, from summary.json \"timing\"" +
+                       (in.summary.process_cpu_per_mission_s.empty()
+                            ? std::string()
+                            : "; the whole process used " + html_escape(in.summary.process_cpu_per_mission_s) +
+                                  " core-seconds per mission-second") +
+                       ".</p>";
+    }
     if (in.summary.modules.empty()) add_missing(sec, "summary.json lists no module");
     in.sections.push_back(std::move(sec));
   }

@@ -48,11 +48,21 @@ struct ModuleSummary {
   std::uint64_t cpu_total_ns = 0, cpu_max_ns = 0;
 };
 
+// A flight run's latency from capture to publish, per module and output
+// topic (summary.json "timing").
+struct OutputLatency {
+  std::string module, topic;
+  std::uint64_t count = 0, p50_ns = 0, p99_ns = 0, max_ns = 0;
+};
+
 struct RunSummary {
   std::string input;
   std::uint64_t mission_start_ns = 0, mission_end_ns = 0, deadline_misses = 0;
   std::string digest;
   std::vector<ModuleSummary> modules;
+  bool has_timing = false;                 // a --realtime or fly run: summary.json has "timing"
+  std::vector<OutputLatency> latencies;
+  std::string process_cpu_per_mission_s;   // its text as written ("" when absent)
 };
 
 // kCorrupt with the reason when the text is not JSON or lacks "input".

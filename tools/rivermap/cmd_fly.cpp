@@ -347,12 +347,21 @@ class DriverFeed final : public FlightFeed {
         return Status(ErrorCode::kUnavailable, "fly.camera " + fly_.camera + ": " + st.message());
       }
     }
+    // Each driver on its thread at the drivers' priority, above the modules
+    // (flight::enter_driver_priority; refused without CAP_SYS_NICE, which the
+    // runtime's note already reports).
     std::vector<std::thread> threads;
-    if (encoder) threads.emplace_back([&] { encoder->run(); });
-    if (laser_) threads.emplace_back([&] { laser_->run(); });
-    if (stereo) threads.emplace_back([&] { stereo->run(); });
-    if (aravis_cam) threads.emplace_back([&] { aravis_cam->run(); });
-    if (v4l2_cam) threads.emplace_back([&] { v4l2_cam->run(); });
+    auto driver_thread = [&threads](auto&& run) {
+      threads.emplace_back([run] {
+        (void)flight::enter_driver_priority();
+        run();
+      });
+    };
+    if (encoder) driver_thread([&] { encoder->run(); });
+    if (laser_) driver_thread([&] { laser_->run(); });
+    if (stereo) driver_thread([&] { stereo->run(); });
+    if (aravis_cam) driver_thread([&] { aravis_cam->run(); });
+    if (v4l2_cam) driver_thread([&] { v4l2_cam->run(); });
     Status replay_status;
     std::atomic<bool> replay_done{false};
     RunReport replay_report;

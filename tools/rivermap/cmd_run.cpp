@@ -44,6 +44,13 @@ options:
                    thread table, inputs played onto DDS at their recorded times,
                    outputs recorded from DDS (not deterministic: the digest then
                    depends on thread timing)
+  --timing FILE    with --realtime: write the timing report to FILE (JSON):
+                   per module its steps, deadline misses, cycle time, CPU
+                   time per mission-second, memory against budget, and per
+                   output topic the latency from capture (timestamp_sample)
+                   to publish as p50 / p99 / max; then the whole process's
+                   CPU time and peak memory. summary.json carries the same
+                   object as "timing"
   --no-dds         do not publish outputs on DDS
   --no-products    do not write DIR/products (the river and canopy maps,
                    the cloud and the OctoMap: `rivermap products --help`)
@@ -139,6 +146,7 @@ struct RunContext {
   const std::string& input_path;
   const std::string& out_dir;
   bool tty;
+  const std::string& timing_path;
 };
 
 void progress_line(const RunContext& rc, TimeNs now) {
@@ -198,7 +206,7 @@ int run_replay(const RunContext& rc, std::vector<std::unique_ptr<runtime::Module
   r.mission_end_ns = s.last_time_ns;
   r.output_counts = digest.counts();
   for (std::size_t i = 0; i < scheduler.module_count(); ++i) {
-    r.modules.push_back({std::string(graph[i]->spec().name), scheduler.health(i)});
+    r.modules.push_back({std::string(graph[i]->spec().name), scheduler.health(i), false, {}});
   }
   if (mirror && mirror->failures() > 0) r.notes.push_back(std::to_string(mirror->failures()) + " DDS publish failures");
   r.digest = digest.hex();
@@ -221,7 +229,7 @@ int run_flight(const RunContext& rc, std::vector<std::unique_ptr<runtime::Module
     return fail("run", st);
   }
   return finish_run("run", rc.out_dir, ReportSource{rc.input_path, &rc.input.reader().recovery()}, r, run_status,
-                    output_status);
+                    output_status, rc.timing_path);
 }
 
 }  // namespace
@@ -230,6 +238,7 @@ int cmd_run(const std::vector<std::string>& args) {
   std::string input_path;
   std::string out_dir = "./rivermap-out";
   std::string config_path;
+  std::string timing_path;
   double speed = 0.0;
   bool realtime = false;
   bool use_dds = true;
@@ -265,6 +274,10 @@ int cmd_run(const std::vector<std::string>& args) {
       }
     } else if (a == "--realtime") {
       realtime = true;
+    } else if (a == "--timing") {
+      const std::string* v = value("--timing");
+      if (v == nullptr) return kExitUsage;
+      timing_path = *v;
     } else if (a == "--no-dds") {
       use_dds = false;
     } else if (a == "--no-products") {
@@ -283,6 +296,12 @@ int cmd_run(const std::vector<std::string>& args) {
   // Usage errors before any work (the default mission may have to be generated).
   if (realtime && !use_dds) {
     std::fprintf(stderr, "rivermap run: --realtime runs the modules over DDS; it cannot take --no-dds\n");
+    return kExitUsage;
+  }
+  if (!timing_path.empty() && !realtime) {
+    std::fprintf(stderr,
+                 "rivermap run: --timing needs --realtime (the deterministic replay does not run on the mission "
+                 "clock, so it has no latency to time)\n");
     return kExitUsage;
   }
   if (realtime && speed > 0.0) {
@@ -319,7 +338,7 @@ int cmd_run(const std::vector<std::string>& args) {
   if (!dds_opts) return fail("run", dds_opts.status());
 
   if (Status st = make_dirs(out_dir); !st) return fail("run", st);
-  RunContext rc{*cfg, input, input_path, out_dir, tty};
+  RunContext rc{*cfg, input, input_path, out_dir, tty, timing_path};
   const int code = realtime ? run_flight(rc, graph, *dds_opts) : run_replay(rc, graph, use_dds ? &*dds_opts : nullptr, speed);
   if (code != kExitOk || !products) return code;
   return write_products_step("run", out_dir, input_path, true, true);

@@ -11,7 +11,7 @@ namespace {
 constexpr const char* kUsage = R"(usage: rivermap <command> [options]
 
 commands:
-  run [FILE.mcap] [--out DIR] [--config FILE] [--realtime] [--speed N] [--no-dds] [--no-products]
+  run [FILE.mcap] [--out DIR] [--config FILE] [--realtime [--timing OUT.json]] [--speed N] [--no-dds] [--no-products]
         replay a recording (default: the bundled mission) through the module graph
   info FILE.mcap
         topics, types, message counts, rates and time span of a recording

@@ -17,6 +17,7 @@
 #include "platform/config/config.hpp"
 #include "platform/core/sha256.hpp"
 #include "platform/dds/dds.hpp"
+#include "platform/flight/flight_runtime.hpp"
 #include "platform/mcap/mcap.hpp"
 #include "platform/record/recording.hpp"
 #include "platform/runtime/health_state.hpp"
@@ -40,6 +41,18 @@ class DigestSink final : public runtime::OutputSink {
 struct ModuleReport {
   std::string name;
   runtime::HealthState health;
+  bool has_timing = false;       // flight mode: the runtime timed its steps and outputs
+  flight::ModuleTiming timing;
+};
+
+// The whole process over a flight session: every thread (the modules', the
+// DDS middleware's, the feed's and the recorder's).
+struct ProcessTiming {
+  bool measured = false;
+  double cpu_s = 0.0;            // user + system CPU time during the session
+  double wall_s = 0.0;
+  double timed_s = 0.0;          // mission time from the clock's start to the last input: the modules' timed span
+  std::uint64_t peak_rss_bytes = 0;
 };
 
 // What every mode reports.
@@ -52,7 +65,19 @@ struct RunReport {
   std::vector<ModuleReport> modules;
   std::vector<std::string> notes;
   std::string digest;
+  ProcessTiming process;
+  // How late each input reached DDS after its recorded log time (a
+  // recording's player; empty for the drivers of `fly`).
+  runtime::LatencyHistogram feed_lateness;
 };
+
+// The timing report of a flight session as a JSON object (summary.json
+// "timing", and `rivermap run --realtime --timing OUT.json`): per module its
+// thread, steps, deadline misses, cycle time and per output topic the
+// latency from capture to publish (p50 / p99 / max, ns), CPU time per
+// mission-second and memory against budget; then the player's lateness
+// (feed_lateness_ns) and the process totals.
+std::string timing_json(const RunReport& r, const std::string& indent);
 
 // Where the inputs came from, for the summary.
 struct ReportSource {
@@ -62,8 +87,9 @@ struct ReportSource {
 
 // Writes out_dir/summary.json, prints the summary, returns the exit code
 // (run_status and output_status failures, then a damaged recording).
+// timing_path: where to write timing_json too (empty: nowhere).
 int finish_run(const char* command, const std::string& out_dir, const ReportSource& source, const RunReport& r,
-               Status run_status, Status output_status);
+               Status run_status, Status output_status, const std::string& timing_path = {});
 
 // Feeds a flight session: publishes inputs onto DDS on the mission clock.
 class FlightFeed {

@@ -285,6 +285,33 @@ TEST(ReportSummary, ParsesTheRunSummary) {
   EXPECT_FALSE(parse_summary(std::string(100, '[') + std::string(100, ']')));
 }
 
+TEST(ReportSummary, ReadsTheFlightTimingLatencies) {
+  const std::string with_timing = R"({"input": "x", "modules": [], "timing": {"mission_s": 2.000,
+    "modules": [{"name": "velocity_limits", "thread": "rm_safety", "outputs": [
+      {"topic": "rt/safety/velocity_limits", "count": 80, "unstamped": 0, "latency_ns": {"p50": 1200000, "p99": 4100000, "max": 5000000}},
+      {"topic": "rt/safety/obstacles", "count": 0, "unstamped": 0, "latency_ns": {"p50": 0, "p99": 0, "max": 0}}]}],
+    "process_cpu_per_mission_s": 0.612000}})";
+  Result<RunSummary> s = parse_summary(with_timing);
+  ASSERT_TRUE(s) << s.status().to_string();
+  EXPECT_TRUE(s->has_timing);
+  ASSERT_EQ(s->latencies.size(), 2u);
+  EXPECT_EQ(s->latencies[0].module, "velocity_limits");
+  EXPECT_EQ(s->latencies[0].topic, "rt/safety/velocity_limits");
+  EXPECT_EQ(s->latencies[0].count, 80u);
+  EXPECT_EQ(s->latencies[0].p50_ns, 1'200'000u);
+  EXPECT_EQ(s->latencies[0].p99_ns, 4'100'000u);
+  EXPECT_EQ(s->latencies[0].max_ns, 5'000'000u);
+  EXPECT_EQ(s->process_cpu_per_mission_s, "0.612000");
+  Result<RunSummary> replay = parse_summary(kSummary);
+  ASSERT_TRUE(replay);
+  EXPECT_FALSE(replay->has_timing);
+  // A malformed timing object is named, not skipped.
+  Result<RunSummary> bad = parse_summary(R"({"input": "x", "timing": {"modules": [{"name": "a", "outputs": [{"count": -1}]}]}})");
+  ASSERT_FALSE(bad);
+  EXPECT_NE(bad.status().message().find("\"a\""), std::string::npos) << bad.status().message();
+  EXPECT_FALSE(parse_summary(R"({"input": "x", "timing": []})"));
+}
+
 TEST(ReportCpu, SumsMeanTimesStepsPerPeriod) {
   // Periods of 10 and 30 steps at 2 ms and 1 ms: 0.05 s; a restart counts anew.
   const std::vector<HealthSample> h = {{"a", 10, 2'000'000, 5'000'000},
