@@ -377,7 +377,11 @@ struct FlightRuntime::Impl {
         // A fixed-rate timer: the next tick keeps the phase; ticks missed
         // while late are skipped, not run in a burst.
         t.next_due_ns = due + t.period_ns;
-        if (t.next_due_ns <= now) t.next_due_ns = due + ((now - due) / t.period_ns + 1) * t.period_ns;
+        if (t.next_due_ns <= now) {
+          const TimeNs skipped = (now - due) / t.period_ns;
+          t.next_due_ns = due + (skipped + 1) * t.period_ns;
+          t.owner->timing.ticks_skipped += static_cast<std::uint64_t>(skipped);
+        }
       }
       if (ex.runs_health && next_health <= now) {
         lock.unlock();

@@ -58,6 +58,11 @@ struct ModuleTiming {
   ThreadEntry thread{};
   runtime::LatencyHistogram cycle;  // wall time of each step [ns]
   std::uint64_t cpu_ns = 0;         // thread CPU time of the steps [ns]
+  // Timer ticks not run because the thread was late past them (a late
+  // fixed-rate timer runs once and skips the rest; counted for the whole run,
+  // so that steps + dropped messages + skipped ticks account for every input
+  // and every tick).
+  std::uint64_t ticks_skipped = 0;
   std::array<OutputTiming, kMaxTimedOutputs> outputs{};
   std::size_t output_count = 0;
 };

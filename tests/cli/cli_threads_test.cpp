@@ -55,7 +55,12 @@ TEST(Cli, RealtimeRunsTheModulesOnTheirThreadsOverDds) {
   // drops: every message is still accounted for, as a step or a counted drop.
   const long dropped = json_number(json.substr(json.find(watchdog)), "\"dropped\": ");
   ASSERT_GE(dropped, 0) << json;
-  const long accounted = steps + dropped;
+  // A late 10 Hz check runs once and skips the ticks it was late past (an
+  // asan-ubsan run stepped 4740 times, dropped 195 and had skipped ticks
+  // unaccounted for: 4935 of 5046).
+  const long skipped = json_number(json.substr(json.find(watchdog)), "\"ticks_skipped\": ");
+  ASSERT_GE(skipped, 0) << json;
+  const long accounted = steps + dropped + skipped;
 #ifndef RIVERMAP_SANITIZED
   EXPECT_LE(dropped, ref_steps / 10) << json;  // release: the queue keeps up but for a burst
 #endif

@@ -324,6 +324,8 @@ int finish_run(const char* command, const std::string& out_dir, const ReportSour
             ", \"memory_used_bytes\": " + std::to_string(h.memory_used_bytes) +
             ", \"memory_budget_bytes\": " + std::to_string(h.memory_budget_bytes) +
             ", \"cpu_total_ns\": " + std::to_string(h.cpu_total_ns) + ", \"cpu_max_ns\": " + std::to_string(h.cpu_max_ns) +
+            (r.modules[i].has_timing ? ", \"ticks_skipped\": " + std::to_string(r.modules[i].timing.ticks_skipped)
+                                     : std::string()) +
             "}";
   }
   json += "\n  ],\n  \"notes\": [";
