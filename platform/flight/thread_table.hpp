@@ -8,9 +8,12 @@
 // thread busy step after step starved it on their shared core, and since it
 // was inside a DDS write at the time, everything that then needed that
 // writer's lock waited too (FlightRuntime.SafetyLatencyHoldsWhileTheMapping-
-// ThreadIsLoaded found it: the runtime's stop hung). CPUs are chosen for the 2-core target board: the safety and
-// estimation threads share core 1, the rest core 0 (taken modulo the number
-// of cores present).
+// ThreadIsLoaded found it: the runtime's stop hung). Above them all, at
+// kDriverFifoPriority (flight_runtime.hpp), run the sensor drivers.
+//
+// CPUs are chosen for the 2-core target board: the safety and estimation
+// threads share core 1, the rest core 0 (taken modulo the number of cores
+// present).
 #pragma once
 
 #include <array>
