@@ -3,7 +3,6 @@
 #include <pthread.h>
 #include <sched.h>
 #include <sys/mman.h>
-#include <time.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -17,6 +16,7 @@
 
 #include "platform/runtime/alloc_hook.hpp"
 #include "platform/runtime/configure_module.hpp"
+#include "platform/runtime/thread_cpu.hpp"
 
 namespace rivermap::flight {
 
@@ -33,14 +33,7 @@ constexpr TimeNs kNever = std::numeric_limits<TimeNs>::max();
 // mlockall, locked) before the first step.
 constexpr std::size_t kStackPrefaultBytes = 64 * 1024;
 
-// CPU time of the calling thread [ns]: what a step costs, apart from the time
-// it was preempted (the wall-clock cycle time includes that).
-std::uint64_t thread_cpu_ns() {
-  timespec ts{};
-  if (clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts) != 0) return 0;
-  return static_cast<std::uint64_t>(ts.tv_sec) * static_cast<std::uint64_t>(kNsPerSecond) +
-         static_cast<std::uint64_t>(ts.tv_nsec);
-}
+using runtime::thread_cpu_ns;
 }  // namespace
 
 bool enter_driver_priority() {

@@ -8,19 +8,15 @@
 #include <time.h>
 
 #include "platform/runtime/configure_module.hpp"
+#include "platform/runtime/thread_cpu.hpp"
 
 namespace rivermap::runtime {
 
 namespace {
 constexpr TimeNs kNever = std::numeric_limits<TimeNs>::max();
 
-// This thread's CPU time [ns]: what a step cost, for summary.json only (the
-// replay's outputs and health messages never see it).
-std::uint64_t thread_cpu_ns() {
-  timespec ts{};
-  if (::clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts) != 0) return 0;
-  return static_cast<std::uint64_t>(ts.tv_sec) * kNsPerSecond + static_cast<std::uint64_t>(ts.tv_nsec);
-}
+// Step CPU time (thread_cpu.hpp) goes to summary.json only: the replay's
+// outputs and health messages never see it.
 }  // namespace
 
 struct ReplayScheduler::Impl {
