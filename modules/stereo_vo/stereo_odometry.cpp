@@ -1,6 +1,6 @@
 #include "modules/stereo_vo/stereo_odometry.hpp"
 
-#include <emmintrin.h>
+#include "modules/stereo_vo/simd.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -28,15 +28,6 @@ constexpr std::array<std::array<int, 2>, 16> kDescOffsets{{{-3, -5}, {3, -5}, {-
                                                             {-3, -1}, {3, -1}, {-3, 1}, {3, 1}, {-5, 3}, {-1, 3},
                                                             {1, 3}, {5, 3}, {-3, 5}, {3, 5}}};
 constexpr int kDescRadius = 5;
-
-inline int sad32(const std::uint8_t* a, const std::uint8_t* b) {
-  const __m128i a0 = _mm_loadu_si128(reinterpret_cast<const __m128i*>(a));
-  const __m128i a1 = _mm_loadu_si128(reinterpret_cast<const __m128i*>(a + 16));
-  const __m128i b0 = _mm_loadu_si128(reinterpret_cast<const __m128i*>(b));
-  const __m128i b1 = _mm_loadu_si128(reinterpret_cast<const __m128i*>(b + 16));
-  const __m128i s = _mm_add_epi64(_mm_sad_epu8(a0, b0), _mm_sad_epu8(a1, b1));
-  return _mm_cvtsi128_si32(s) + _mm_extract_epi16(s, 4);
-}
 
 inline std::uint64_t splitmix(std::uint64_t& s) {
   std::uint64_t z = (s += 0x9E3779B97F4A7C15ull);
@@ -331,7 +322,7 @@ bool StereoOdometry::configure(const Params& p, int max_w, int max_h) {
     for (FeatureSet& s : slot) {
       s.n = 0;
       s.f.resize(static_cast<std::size_t>(p.max_features));
-      // +16: the SSE loads of the last descriptor stay inside the buffer.
+      // +16: the SIMD loads of the last descriptor stay inside the buffer.
       s.desc.assign(static_cast<std::size_t>(p.max_features) * kDescriptorBytes + 16, 0);
       s.cell_start.assign(static_cast<std::size_t>(kClasses * max_cells + 1), 0);
     }
@@ -374,19 +365,12 @@ void StereoOdometry::reset() {
     for (FeatureSet& s : slot) s.n = 0;
 }
 
-namespace {
-// 8 pixels from img[x..x+7] widened to int16.
-inline __m128i load8(const std::uint8_t* p) {
-  return _mm_unpacklo_epi8(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p)), _mm_setzero_si128());
-}
-inline __m128i load16(const std::int16_t* p) { return _mm_loadu_si128(reinterpret_cast<const __m128i*>(p)); }
-}  // namespace
-
-void StereoOdometry::filters(const std::uint8_t* img) {
+template <class B>
+void StereoOdometry::filters_impl(const std::uint8_t* img) {
   // In strips of kStripRows: the horizontal sums of a strip (and its 2-row
   // halo) stay in cache instead of streaming three full images through memory.
   const int w = k_.width_px, h = k_.height_px;
-  const int x_end = 2 + ((w - 4) / 8) * 8;  // SSE2, 8 pixels at a time; columns past it are never features
+  const int x_end = 2 + ((w - 4) / 8) * 8;  // 8 pixels at a time (simd.hpp); columns past it are never features
   const std::ptrdiff_t W = w;
   for (int y0 = 4; y0 < h - 4; y0 += kStripRows) {
     const int y1 = std::min(y0 + kStripRows, h - 4);
@@ -397,13 +381,13 @@ void StereoOdometry::filters(const std::uint8_t* img) {
       std::int16_t* o3 = &h3_[srow];
       std::int16_t* o5 = &h5_[srow];
       for (int x = 2; x + 8 <= x_end && x + 10 <= w; x += 8) {
-        const __m128i m2 = load8(r + x - 2), m1 = load8(r + x - 1), c = load8(r + x), p1 = load8(r + x + 1),
-                      p2 = load8(r + x + 2);
-        const __m128i s2 = _mm_add_epi16(c, p1);
-        const __m128i s3 = _mm_add_epi16(s2, m1);
-        _mm_storeu_si128(reinterpret_cast<__m128i*>(o2 + x), s2);
-        _mm_storeu_si128(reinterpret_cast<__m128i*>(o3 + x), s3);
-        _mm_storeu_si128(reinterpret_cast<__m128i*>(o5 + x), _mm_add_epi16(s3, _mm_add_epi16(m2, p2)));
+        const typename B::V m2 = B::load_u8(r + x - 2), m1 = B::load_u8(r + x - 1), c = B::load_u8(r + x), p1 = B::load_u8(r + x + 1),
+                      p2 = B::load_u8(r + x + 2);
+        const typename B::V s2 = B::add(c, p1);
+        const typename B::V s3 = B::add(s2, m1);
+        B::store(o2 + x, s2);
+        B::store(o3 + x, s3);
+        B::store(o5 + x, B::add(s3, B::add(m2, p2)));
       }
     }
     for (int y = y0; y < y1; ++y) {
@@ -417,37 +401,38 @@ void StereoOdometry::filters(const std::uint8_t* img) {
       std::int16_t* oc = &corner_[row];
       for (int x = 4; x + 8 <= w - 4; x += 8) {
         // libviso2 blob: -1 ring (5x5), +1 inner 3x3, +8 centre = -S5 + 2 S3 + 7 I.
-        const __m128i s5 = _mm_add_epi16(_mm_add_epi16(_mm_add_epi16(load16(h5 + x - 2 * W), load16(h5 + x - W)),
-                                                       _mm_add_epi16(load16(h5 + x), load16(h5 + x + W))),
-                                         load16(h5 + x + 2 * W));
-        const __m128i s3 = _mm_add_epi16(_mm_add_epi16(load16(h3 + x - W), load16(h3 + x)), load16(h3 + x + W));
-        const __m128i c = load8(r + x);
-        const __m128i c7 = _mm_sub_epi16(_mm_slli_epi16(c, 3), c);
-        _mm_storeu_si128(reinterpret_cast<__m128i*>(ob + x), _mm_add_epi16(_mm_sub_epi16(_mm_add_epi16(s3, s3), s5), c7));
+        const typename B::V s5 = B::add(B::add(B::add(B::load(h5 + x - 2 * W), B::load(h5 + x - W)),
+                                                       B::add(B::load(h5 + x), B::load(h5 + x + W))),
+                                         B::load(h5 + x + 2 * W));
+        const typename B::V s3 = B::add(B::add(B::load(h3 + x - W), B::load(h3 + x)), B::load(h3 + x + W));
+        const typename B::V c = B::load_u8(r + x);
+        const typename B::V c7 = B::sub(B::template shift_left<3>(c), c);
+        B::store(ob + x, B::add(B::sub(B::add(s3, s3), s5), c7));
         // Checkerboard corner: -TL +TR +BL -BR of the 2x2 blocks around the centre.
-        const __m128i tl = _mm_add_epi16(load16(h2 + x - 2 - 2 * W), load16(h2 + x - 2 - W));
-        const __m128i tr = _mm_add_epi16(load16(h2 + x + 1 - 2 * W), load16(h2 + x + 1 - W));
-        const __m128i bl = _mm_add_epi16(load16(h2 + x - 2 + W), load16(h2 + x - 2 + 2 * W));
-        const __m128i br = _mm_add_epi16(load16(h2 + x + 1 + W), load16(h2 + x + 1 + 2 * W));
-        _mm_storeu_si128(reinterpret_cast<__m128i*>(oc + x), _mm_sub_epi16(_mm_add_epi16(tr, bl), _mm_add_epi16(tl, br)));
+        const typename B::V tl = B::add(B::load(h2 + x - 2 - 2 * W), B::load(h2 + x - 2 - W));
+        const typename B::V tr = B::add(B::load(h2 + x + 1 - 2 * W), B::load(h2 + x + 1 - W));
+        const typename B::V bl = B::add(B::load(h2 + x - 2 + W), B::load(h2 + x - 2 + 2 * W));
+        const typename B::V br = B::add(B::load(h2 + x + 1 + W), B::load(h2 + x + 1 + 2 * W));
+        B::store(oc + x, B::sub(B::add(tr, bl), B::add(tl, br)));
       }
     }
   }
 }
 
-void StereoOdometry::detect(const std::uint8_t* img, FeatureSet& s) {
+template <class B>
+void StereoOdometry::detect_impl(const std::uint8_t* img, FeatureSet& s) {
   const int w = k_.width_px, h = k_.height_px, n = p_.nms_radius_px, tau = p_.detect_threshold;
-  filters(img);
+  filters_impl<B>(img);
   const int margin = std::max(n, 1) + 2 * p_.refine_radius_px + 4;  // descriptor, filters and LK stay inside
   int count = 0;
   const int cap = p_.max_features;
-  // NMS as a separable (2n+1)^2 max / min filter in SSE2 (max and min from
+  // NMS as a separable (2n+1)^2 max / min filter, 8 lanes (max and min from
   // the same loads): a feature is a pixel equal to its window's maximum
   // (minimum) with response >= tau (<= -tau). Classes: 0/1 blob max/min,
   // 2/3 corner max/min.
-  const __m128i hi = _mm_set1_epi16(static_cast<std::int16_t>(tau - 1));
-  const __m128i lo = _mm_set1_epi16(static_cast<std::int16_t>(-(tau - 1)));
-  const int x_end = margin + ((w - 2 * margin) / 8) * 8;  // SSE span; the rest of a row is never a feature
+  const typename B::V hi = B::set1(static_cast<std::int16_t>(tau - 1));
+  const typename B::V lo = B::set1(static_cast<std::int16_t>(-(tau - 1)));
+  const int x_end = margin + ((w - 2 * margin) / 8) * 8;  // SIMD span; the rest of a row is never a feature
   for (int type = 0; type < 2 && count < cap; ++type) {
     const std::int16_t* src = type == 0 ? blob_.data() : corner_.data();
     for (int sy0 = margin; sy0 < h - margin && count < cap; sy0 += kStripRows) {
@@ -457,13 +442,13 @@ void StereoOdometry::detect(const std::uint8_t* img, FeatureSet& s) {
       std::int16_t* tx = &tmp_[static_cast<std::size_t>(y - sy0 + n) * w];
       std::int16_t* tn = &max_[static_cast<std::size_t>(y - sy0 + n) * w];
       for (int x = margin; x < x_end; x += 8) {
-        __m128i vx = _mm_loadu_si128(reinterpret_cast<const __m128i*>(r + x - n)), vn = vx;
+        typename B::V vx = B::load(r + x - n), vn = vx;
         for (int k = -n + 1; k <= n; ++k) {
-          const __m128i l = _mm_loadu_si128(reinterpret_cast<const __m128i*>(r + x + k));
-          vx = _mm_max_epi16(vx, l), vn = _mm_min_epi16(vn, l);
+          const typename B::V l = B::load(r + x + k);
+          vx = B::max(vx, l), vn = B::min(vn, l);
         }
-        _mm_storeu_si128(reinterpret_cast<__m128i*>(tx + x), vx);
-        _mm_storeu_si128(reinterpret_cast<__m128i*>(tn + x), vn);
+        B::store(tx + x, vx);
+        B::store(tn + x, vn);
       }
     }
     for (int y = sy0; y < sy1 && count < cap; ++y) {
@@ -471,19 +456,19 @@ void StereoOdometry::detect(const std::uint8_t* img, FeatureSet& s) {
       const std::int16_t* tx0 = &tmp_[static_cast<std::size_t>(y - sy0) * w];
       const std::int16_t* tn0 = &max_[static_cast<std::size_t>(y - sy0) * w];
       for (int x = margin; x < x_end && count < cap; x += 8) {
-        __m128i vx = _mm_loadu_si128(reinterpret_cast<const __m128i*>(tx0 + x));
-        __m128i vn = _mm_loadu_si128(reinterpret_cast<const __m128i*>(tn0 + x));
+        typename B::V vx = B::load(tx0 + x);
+        typename B::V vn = B::load(tn0 + x);
         for (int k = 1; k <= 2 * n; ++k) {
           const std::ptrdiff_t o = static_cast<std::ptrdiff_t>(k) * w + x;
-          vx = _mm_max_epi16(vx, _mm_loadu_si128(reinterpret_cast<const __m128i*>(tx0 + o)));
-          vn = _mm_min_epi16(vn, _mm_loadu_si128(reinterpret_cast<const __m128i*>(tn0 + o)));
+          vx = B::max(vx, B::load(tx0 + o));
+          vn = B::min(vn, B::load(tn0 + o));
         }
-        const __m128i rv = _mm_loadu_si128(reinterpret_cast<const __m128i*>(r + x));
-        const int mx = _mm_movemask_epi8(_mm_and_si128(_mm_cmpeq_epi16(rv, vx), _mm_cmpgt_epi16(rv, hi)));
-        const int mn = _mm_movemask_epi8(_mm_and_si128(_mm_cmpeq_epi16(rv, vn), _mm_cmplt_epi16(rv, lo)));
+        const typename B::V rv = B::load(r + x);
+        const unsigned mx = B::equal_and_greater(rv, vx, hi);
+        const unsigned mn = B::equal_and_less(rv, vn, lo);
         if ((mx | mn) == 0) continue;
         for (int q = 0; q < 8 && count < cap; ++q) {
-          const int bit = 1 << (2 * q);
+          const unsigned bit = 1u << q;
           if (((mx | mn) & bit) == 0) continue;
           const int cls = 2 * type + ((mn & bit) ? 1 : 0);
           raw_[static_cast<std::size_t>(count++)] =
@@ -506,8 +491,8 @@ void StereoOdometry::detect(const std::uint8_t* img, FeatureSet& s) {
     s.f[static_cast<std::size_t>(cell_count_[static_cast<std::size_t>(key(f))]++)] = f;
   }
   s.n = count;
-  // Sobel (3x3) du, dv as bytes: (g + 1024) >> 3 covers +-1020 exactly (SSE2, 8 px at a time).
-  const __m128i bias = _mm_set1_epi16(1024);
+  // Sobel (3x3) du, dv as bytes: (g + 1024) >> 3 covers +-1020 exactly (8 px at a time).
+  const typename B::V bias = B::set1(1024);
   for (int y = 1; y < h - 1; ++y) {
     const std::uint8_t* a = img + static_cast<std::ptrdiff_t>(y - 1) * w;
     const std::uint8_t* b = a + w;
@@ -515,16 +500,16 @@ void StereoOdometry::detect(const std::uint8_t* img, FeatureSet& s) {
     std::uint8_t* ou = &du_[static_cast<std::size_t>(y) * w];
     std::uint8_t* ov = &dv_[static_cast<std::size_t>(y) * w];
     for (int x = 1; x + 9 <= w; x += 8) {
-      const __m128i a0 = load8(a + x - 1), a1 = load8(a + x), a2 = load8(a + x + 1);
-      const __m128i b0 = load8(b + x - 1), b2 = load8(b + x + 1);
-      const __m128i c0 = load8(c + x - 1), c1 = load8(c + x), c2 = load8(c + x + 1);
-      const __m128i db = _mm_sub_epi16(b2, b0);
-      const __m128i gu = _mm_add_epi16(_mm_add_epi16(_mm_sub_epi16(a2, a0), _mm_sub_epi16(c2, c0)), _mm_add_epi16(db, db));
-      const __m128i gv = _mm_sub_epi16(_mm_add_epi16(_mm_add_epi16(c0, c2), _mm_add_epi16(c1, c1)),
-                                       _mm_add_epi16(_mm_add_epi16(a0, a2), _mm_add_epi16(a1, a1)));
-      const __m128i u8 = _mm_srai_epi16(_mm_add_epi16(gu, bias), 3), v8 = _mm_srai_epi16(_mm_add_epi16(gv, bias), 3);
-      _mm_storel_epi64(reinterpret_cast<__m128i*>(ou + x), _mm_packus_epi16(u8, u8));
-      _mm_storel_epi64(reinterpret_cast<__m128i*>(ov + x), _mm_packus_epi16(v8, v8));
+      const typename B::V a0 = B::load_u8(a + x - 1), a1 = B::load_u8(a + x), a2 = B::load_u8(a + x + 1);
+      const typename B::V b0 = B::load_u8(b + x - 1), b2 = B::load_u8(b + x + 1);
+      const typename B::V c0 = B::load_u8(c + x - 1), c1 = B::load_u8(c + x), c2 = B::load_u8(c + x + 1);
+      const typename B::V db = B::sub(b2, b0);
+      const typename B::V gu = B::add(B::add(B::sub(a2, a0), B::sub(c2, c0)), B::add(db, db));
+      const typename B::V gv = B::sub(B::add(B::add(c0, c2), B::add(c1, c1)),
+                                       B::add(B::add(a0, a2), B::add(a1, a1)));
+      const typename B::V u8 = B::template shift_right_arithmetic<3>(B::add(gu, bias)), v8 = B::template shift_right_arithmetic<3>(B::add(gv, bias));
+      B::store_u8_saturated(ou + x, u8);
+      B::store_u8_saturated(ov + x, v8);
     }
   }
   static_assert(kDescRadius + 1 <= 8, "descriptor inside the detection margin");
@@ -539,7 +524,8 @@ void StereoOdometry::detect(const std::uint8_t* img, FeatureSet& s) {
   }
 }
 
-int StereoOdometry::search(const FeatureSet& s, const std::uint8_t* desc, int cls, int u0, int u1, int v0,
+template <class B>
+int StereoOdometry::search_impl(const FeatureSet& s, const std::uint8_t* desc, int cls, int u0, int u1, int v0,
                            int v1) const {
   u0 = std::max(u0, 0), v0 = std::max(v0, 0);
   u1 = std::min(u1, k_.width_px - 1), v1 = std::min(v1, k_.height_px - 1);
@@ -553,12 +539,28 @@ int StereoOdometry::search(const FeatureSet& s, const std::uint8_t* desc, int cl
     for (int i = a; i < b; ++i) {
       const Feature& f = s.f[static_cast<std::size_t>(i)];
       if (f.u < u0 || f.u > u1 || f.v < v0 || f.v > v1) continue;
-      const int sad = sad32(desc, &s.desc[static_cast<std::size_t>(i) * kDescriptorBytes]);
+      const int sad = B::sad32(desc, &s.desc[static_cast<std::size_t>(i) * kDescriptorBytes]);
       if (sad < best_sad) best_sad = sad, best = i;
     }
   }
   return best;
 }
+
+void StereoOdometry::detect(const std::uint8_t* img, FeatureSet& s) {
+  if (portable_kernels_) {
+    detect_impl<simd::Portable>(img, s);
+  } else {
+    detect_impl<simd::Native>(img, s);
+  }
+}
+
+int StereoOdometry::search(const FeatureSet& s, const std::uint8_t* desc, int cls, int u0, int u1, int v0,
+                           int v1) const {
+  return portable_kernels_ ? search_impl<simd::Portable>(s, desc, cls, u0, u1, v0, v1)
+                           : search_impl<simd::Native>(s, desc, cls, u0, u1, v0, v1);
+}
+
+const char* StereoOdometry::kernels() const { return portable_kernels_ ? simd::Portable::kName : simd::Native::kName; }
 
 void StereoOdometry::prepare_template(const std::uint8_t* img, int u, int v) {
   const int r = p_.refine_radius_px, w = k_.width_px;

@@ -212,6 +212,11 @@ class StereoOdometry {
   bool set_camera(const Intrinsics& k);
   const Intrinsics& camera() const { return k_; }
   const Params& params() const { return p_; }
+  // The image kernels' SIMD twin (simd.hpp): the build's native one (SSE2 on
+  // x86-64, NEON on aarch64) by default, or the portable reference. The
+  // results are the same bit for bit; the tests run both.
+  void use_portable_kernels(bool portable) { portable_kernels_ = portable; }
+  const char* kernels() const;
 
   // The caller writes the current rectified grey pair here (stride = width).
   std::uint8_t* input_left() { return gray_l_[cur_].data(); }
@@ -239,7 +244,14 @@ class StereoOdometry {
     float u_rc, v_rc, u_lp, v_lp, u_rp, v_rp;  // refined positions
   };
 
-  void filters(const std::uint8_t* img);
+  // The image kernels, on a SIMD twin of simd.hpp: Native, or Portable when
+  // use_portable_kernels(true). Both give the same features bit for bit.
+  template <class B>
+  void filters_impl(const std::uint8_t* img);
+  template <class B>
+  void detect_impl(const std::uint8_t* img, FeatureSet& s);
+  template <class B>
+  int search_impl(const FeatureSet& s, const std::uint8_t* desc, int cls, int u0, int u1, int v0, int v1) const;
   void detect(const std::uint8_t* img, FeatureSet& s);
   int search(const FeatureSet& s, const std::uint8_t* desc, int cls, int u0, int u1, int v0, int v1) const;
   int match(const Rigid& pred_prev_cur, bool have_prediction);
@@ -252,6 +264,7 @@ class StereoOdometry {
   int max_w_ = 0, max_h_ = 0, cells_x_ = 0, cells_y_ = 0, buckets_x_ = 0, buckets_y_ = 0;
   int cur_ = 0;                              // slot of the current frame (images and sets)
   bool have_ref_ = false;
+  bool portable_kernels_ = false;
   std::int64_t t_ref_ns_ = 0;
   std::array<std::vector<std::uint8_t>, 2> gray_l_, gray_r_;
   std::vector<std::uint8_t> du_, dv_;        // Sobel of the image being described

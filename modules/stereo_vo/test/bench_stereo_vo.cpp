@@ -3,7 +3,9 @@
 // refinement, RANSAC + GN, filter), default parameters, on rendered frames of
 // the textured box scene (test/synthetic_scene.hpp) moving 0.6 m and 0.6 deg
 // per frame (3 m/s at 5 Hz). Frames 2..5 of a sequence are timed (steady
-// state, with the filter's prediction); items/s = pairs/s.
+// state, with the filter's prediction); items/s = pairs/s. The third
+// argument picks the image kernels' SIMD twin: 0 native (SSE2 / NEON), 1 the
+// portable code (simd.hpp), for their ratio in one run.
 // Target: <= 20 ms per 1024x768 pair on one core; read the CPU column / 4.
 #include <benchmark/benchmark.h>
 
@@ -40,6 +42,8 @@ void BM_StereoPair(benchmark::State& state) {
   if (const char* e = std::getenv("VO_SPB")) p.starts_per_bucket = std::atoi(e);
   vo.configure(p, w, h);
   vo.set_camera(k);
+  vo.use_portable_kernels(state.range(2) != 0);
+  state.SetLabel(vo.kernels());
   const auto load = [&](int f) {
     std::memcpy(vo.input_left(), frames[static_cast<std::size_t>(f)].data(), px);
     std::memcpy(vo.input_right(), frames[static_cast<std::size_t>(f)].data() + px, px);
@@ -76,7 +80,11 @@ void BM_StereoPair(benchmark::State& state) {
   state.counters["motion_ms"] = mot / std::max(timed, 1);
   state.counters["features"] = static_cast<double>(features) / std::max(timed, 1);
 }
-BENCHMARK(BM_StereoPair)->Args({1024, 768})->Args({752, 480})->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_StereoPair)
+    ->Args({1024, 768, 0})
+    ->Args({752, 480, 0})
+    ->Args({1024, 768, 1})
+    ->Unit(benchmark::kMillisecond);
 
 }  // namespace
 
