@@ -21,6 +21,7 @@ endif()
 
 rivermap_library(rivermap_runtime
   SOURCES runtime/replay_scheduler.cpp runtime/health_state.cpp runtime/configure_module.cpp
+          runtime/insn_marker.cpp
   DEPS rivermap_msgs rivermap_config rivermap_clock)
 rivermap_library(rivermap_record SOURCES record/recording.cpp DEPS rivermap_mcap rivermap_runtime)
 add_subdirectory(dds)

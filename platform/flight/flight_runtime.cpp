@@ -16,6 +16,7 @@
 
 #include "platform/runtime/alloc_hook.hpp"
 #include "platform/runtime/configure_module.hpp"
+#include "platform/runtime/insn_marker.hpp"
 #include "platform/runtime/thread_cpu.hpp"
 
 namespace rivermap::flight {
@@ -55,6 +56,7 @@ struct FlightRuntime::Impl {
     Impl* impl = nullptr;
     runtime::Module* module = nullptr;
     runtime::ModuleSpec spec{};
+    std::uint32_t index = 0;  // position in modules: the instruction counter's mark
     Executor* exec = nullptr;
     runtime::HealthState health;  // guarded by exec->mutex
     ModuleTiming timing;          // guarded by exec->mutex
@@ -346,9 +348,11 @@ struct FlightRuntime::Impl {
         --ex.count;
         lock.unlock();
         const TimeNs t0 = clock.now_ns();
+        runtime::InsnMarkers::enter(item.sub->owner->index);
         const std::uint64_t c0 = thread_cpu_ns();
         item.sub->handler(item.sub->slots[item.slot]);
         const std::uint64_t dc = thread_cpu_ns() - c0;
+        runtime::InsnMarkers::leave(item.sub->owner->index);
         const TimeNs dt = clock.now_ns() - t0;
         lock.lock();
         item.sub->free.push_back(item.slot);
@@ -361,9 +365,11 @@ struct FlightRuntime::Impl {
         const TimeNs due = t.next_due_ns;
         lock.unlock();
         const TimeNs t0 = clock.now_ns();
+        runtime::InsnMarkers::enter(t.owner->index);
         const std::uint64_t c0 = thread_cpu_ns();
         t.handler(due);
         const std::uint64_t dc = thread_cpu_ns() - c0;
+        runtime::InsnMarkers::leave(t.owner->index);
         const TimeNs dt = clock.now_ns() - t0;
         lock.lock();
         account_step(ex, *t.owner, dt, dc, t0 - due);
@@ -429,6 +435,7 @@ void FlightRuntime::add_module(runtime::Module& module) {
   slot->impl = impl_.get();
   slot->module = &module;
   slot->spec = module.spec();
+  slot->index = static_cast<std::uint32_t>(impl_->modules.size());
   slot->exec = &impl_->executor_for(slot->spec.thread);
   slot->timing.thread = *slot->exec->entry;
   slot->exec->modules.push_back(slot.get());
@@ -441,6 +448,7 @@ Status FlightRuntime::configure() {
   im.executor_for(runtime::ThreadClass::kSystem).runs_health = true;
   if (Status st = im.participant.ensure_writer(msgs::TopicId::health); !st) return st;
   for (auto& slot : im.modules) {
+    runtime::InsnMarkers::declare(slot->index, slot->spec.name);
     im.contexts.push_back(std::make_unique<runtime::ModuleContext>(*slot, im.config));
     Status st = runtime::configure_module(*slot->module, slot->spec, *im.contexts.back(), slot->health);
     if (!st) return st;

@@ -8,6 +8,7 @@
 #include <time.h>
 
 #include "platform/runtime/configure_module.hpp"
+#include "platform/runtime/insn_marker.hpp"
 #include "platform/runtime/thread_cpu.hpp"
 
 namespace rivermap::runtime {
@@ -177,9 +178,12 @@ struct ReplayScheduler::Impl {
       case EventKind::kMessage: {
         Subscription& sub = *subscriptions[e.index];
         void* m = sub.ring[sub.head];
+        const auto marker = static_cast<std::uint32_t>(sub.owner->index);
+        InsnMarkers::enter(marker);
         const std::uint64_t cpu0_ns = thread_cpu_ns();
         sub.handler(m);
         const std::uint64_t cpu1_ns = thread_cpu_ns();
+        InsnMarkers::leave(marker);
         if (cpu1_ns >= cpu0_ns) sub.owner->health.record_cpu(cpu1_ns - cpu0_ns);
         sub.head = (sub.head + 1) % sub.ring.size();
         --sub.count;
@@ -189,9 +193,12 @@ struct ReplayScheduler::Impl {
       }
       case EventKind::kTimer: {
         Timer& timer = *timers[e.index];
+        const auto marker = static_cast<std::uint32_t>(timer.owner->index);
+        InsnMarkers::enter(marker);
         const std::uint64_t cpu0_ns = thread_cpu_ns();
         timer.handler(e.t);
         const std::uint64_t cpu1_ns = thread_cpu_ns();
+        InsnMarkers::leave(marker);
         if (cpu1_ns >= cpu0_ns) timer.owner->health.record_cpu(cpu1_ns - cpu0_ns);
         timer.owner->health.record_step(0);
         ++stats.steps;
@@ -299,6 +306,7 @@ Status ReplayScheduler::configure() {
   Result<PublisherPort*> hp = im.advertise(msgs::TopicId::health);
   if (!hp) return hp.status();
   for (auto& slot : im.modules) {
+    InsnMarkers::declare(static_cast<std::uint32_t>(slot->index), slot->spec.name);
     im.contexts.push_back(std::make_unique<ModuleContext>(*slot, im.config));
     Status st = configure_module(*slot->module, slot->spec, *im.contexts.back(), slot->health);
     if (!st) return st;

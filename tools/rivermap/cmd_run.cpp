@@ -16,6 +16,7 @@
 #include "platform/clock/clock.hpp"
 #include "platform/dds/dds.hpp"
 #include "platform/record/recording.hpp"
+#include "platform/runtime/insn_marker.hpp"
 #include "platform/runtime/replay_scheduler.hpp"
 #include "tools/rivermap/cli.hpp"
 #include "tools/rivermap/run_session.hpp"
@@ -52,6 +53,10 @@ options:
                    CPU time and peak memory. summary.json carries the same
                    object as "timing"
   --no-dds         do not publish outputs on DDS
+  --insn-markers   mark each module step for an instruction counter outside
+                   the process (tools/aarch64/aarch64.sh insn; one getpid()
+                   call per step start and end, see
+                   platform/runtime/insn_marker.hpp)
   --no-products    do not write DIR/products (the river and canopy maps,
                    the cloud and the OctoMap: `rivermap products --help`)
   --help           this text
@@ -280,6 +285,8 @@ int cmd_run(const std::vector<std::string>& args) {
       timing_path = *v;
     } else if (a == "--no-dds") {
       use_dds = false;
+    } else if (a == "--insn-markers") {
+      runtime::InsnMarkers::enable();
     } else if (a == "--no-products") {
       products = false;
     } else if (!a.empty() && a[0] == '-') {
