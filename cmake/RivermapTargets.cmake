@@ -20,6 +20,20 @@ if(CMAKE_CXX_FLAGS MATCHES "-fsanitize=(address|thread)")
 else()
   set(RIVERMAP_SANITIZED OFF)
 endif()
+# Tests learn from RIVERMAP_SLOW_TESTS that everything runs several times
+# slower than natively: under a sanitizer, or emulated (an aarch64 build's
+# tests under QEMU, platform/aarch64/toolchain.cmake). Timing-dependent
+# expectations relax; what a run must compute does not.
+if(CMAKE_CROSSCOMPILING AND CMAKE_CROSSCOMPILING_EMULATOR)
+  set(RIVERMAP_EMULATED ON)
+else()
+  set(RIVERMAP_EMULATED OFF)
+endif()
+if(RIVERMAP_SANITIZED OR RIVERMAP_EMULATED)
+  set(RIVERMAP_SLOW_TESTS ON)
+else()
+  set(RIVERMAP_SLOW_TESTS OFF)
+endif()
 
 # The tests with threads of their own (THREADED below), and what they run:
 # the tsan preset builds and runs only these (`tools/dev`); TSan has nothing
@@ -70,6 +84,12 @@ function(rivermap_test name)
   target_link_libraries(${name} PRIVATE ${ARG_DEPS} rivermap_test_support GTest::gtest GTest::gmock GTest::gtest_main)
   if(RIVERMAP_SANITIZED)
     target_compile_definitions(${name} PRIVATE RIVERMAP_SANITIZED=1)
+  endif()
+  if(RIVERMAP_SLOW_TESTS)
+    target_compile_definitions(${name} PRIVATE RIVERMAP_SLOW_TESTS=1)
+  endif()
+  if(RIVERMAP_EMULATED)
+    target_compile_definitions(${name} PRIVATE RIVERMAP_EMULATED=1)
   endif()
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES ${ARG_PROPERTIES})
   if(ARG_THREADED AND NOT ARG_NO_TSAN)

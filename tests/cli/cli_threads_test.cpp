@@ -61,7 +61,7 @@ TEST(Cli, RealtimeRunsTheModulesOnTheirThreadsOverDds) {
   const long skipped = json_number(json.substr(json.find(watchdog)), "\"ticks_skipped\": ");
   ASSERT_GE(skipped, 0) << json;
   const long accounted = steps + dropped + skipped;
-#ifndef RIVERMAP_SANITIZED
+#ifndef RIVERMAP_SLOW_TESTS
   EXPECT_LE(dropped, ref_steps / 10) << json;  // release: the queue keeps up but for a burst
 #endif
   EXPECT_GE(accounted, ref_steps * 98 / 100) << json;

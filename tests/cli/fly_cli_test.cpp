@@ -83,7 +83,7 @@ TEST(FlyCli, DriversFeedTheModulesOverDds) {
   // Under a sanitizer on two cores the eight module threads cannot all keep
   // up at 1x and the recorder loses some best-effort clouds (54 of ~160 seen
   // under TSan).
-#ifdef RIVERMAP_SANITIZED
+#ifdef RIVERMAP_SLOW_TESTS
   constexpr long kMinClouds = 40;
 #else
   constexpr long kMinClouds = 80;
@@ -92,8 +92,8 @@ TEST(FlyCli, DriversFeedTheModulesOverDds) {
   EXPECT_GE(json_number(json, "\"rt/safety/velocity_limits\": "), 20) << json;
   // The drivers' notes: scans from the laser, edges and sync pulses from the encoder.
   EXPECT_NE(json.find("laser scip+tcp://127.0.0.1:"), std::string::npos) << json;
-#ifdef RIVERMAP_SANITIZED
-  // The motor emulator's thread, starved under a sanitizer, can pause for
+#ifdef RIVERMAP_SLOW_TESTS
+  // The motor emulator's thread, starved under a sanitizer or emulation, can pause for
   // the driver's 200 ms stall timeout (a CI run under TSan saw 1 stall); no
   // edge is lost.
   EXPECT_NE(json.find(" index pulses, 0 missed, "), std::string::npos) << json;
@@ -139,7 +139,7 @@ TEST(FlyCli, AStereoPairOfFakeCamerasFeedsTheCameraModules) {
   const long vo_dropped = json_number(module_entry(json, "stereo_vo"), "\"dropped\": ");
   EXPECT_GE(vo_steps + vo_dropped, pairs - 1) << json;
   EXPECT_GE(vo_steps, 1) << json;
-#ifndef RIVERMAP_SANITIZED
+#ifndef RIVERMAP_SLOW_TESTS
   EXPECT_GE(vo_steps, 10) << json;
 #endif
   EXPECT_GE(json_number(module_entry(json, "river_segmentation"), "\"steps\": "), 5) << json;

@@ -65,8 +65,8 @@ namespace {
 using Clock_ = std::chrono::steady_clock;
 using std::chrono::milliseconds;
 
-#if defined(RIVERMAP_SANITIZED)
-constexpr double kSlack = 2.5;  // sanitizers slow everything: timing tolerances widen
+#if defined(RIVERMAP_SLOW_TESTS)
+constexpr double kSlack = 2.5;  // sanitizers and emulation slow everything: timing tolerances widen
 #else
 constexpr double kSlack = 1.0;
 #endif

@@ -581,10 +581,21 @@ TEST(ConfigDescribe, TableNamesEveryKey) {
 
 // ------------------------------------------------------------------ programmer errors
 
-using ConfigDeathTest = ::testing::Test;
+// The threadsafe style re-executes the test binary for the child; under QEMU
+// user mode (an aarch64 build's tests) the kernel cannot run that binary, so
+// the child only forks there (the process has no threads of its own here).
+class ConfigDeathTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+#ifdef RIVERMAP_EMULATED
+    GTEST_FLAG_SET(death_test_style, "fast");
+#else
+    GTEST_FLAG_SET(death_test_style, "threadsafe");
+#endif
+  }
+};
 
 TEST_F(ConfigDeathTest, UndeclaredKeyAborts) {
-  GTEST_FLAG_SET(death_test_style, "threadsafe");
   auto sec = Config::empty().section(kName, kLaser);
   ASSERT_TRUE(sec);
   EXPECT_DEATH((void)sec->get_double("max_range_m"),
@@ -592,7 +603,6 @@ TEST_F(ConfigDeathTest, UndeclaredKeyAborts) {
 }
 
 TEST_F(ConfigDeathTest, WrongTypeAborts) {
-  GTEST_FLAG_SET(death_test_style, "threadsafe");
   auto sec = Config::empty().section(kName, kLaser);
   ASSERT_TRUE(sec);
   EXPECT_DEATH((void)sec->get_int("min_range_m"),

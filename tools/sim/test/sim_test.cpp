@@ -196,7 +196,7 @@ std::string slurp(const std::string& path) {
 
 // Under a sanitizer the mission is 1 s (the camera dominates: 1024x768 pairs
 // under ASan cost ~3 s each); the counts follow from the rates either way.
-#ifdef RIVERMAP_SANITIZED
+#ifdef RIVERMAP_SLOW_TESTS
 constexpr std::uint64_t kSmokeSeconds = 1;
 #else
 constexpr std::uint64_t kSmokeSeconds = 3;
