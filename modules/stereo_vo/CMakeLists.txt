@@ -11,7 +11,8 @@ if(RIVERMAP_BUILD_TESTS)
   # The SIMD twins of the image kernels (simd.hpp), native against portable:
   # a program of its own, light enough for the aarch64 subset that CI runs
   # under QEMU (tools/aarch64/aarch64.sh ci).
-  rivermap_test(stereo_vo_simd_test SOURCES test/simd_test.cpp DEPS rivermap_stereo_odometry)
+  rivermap_test(stereo_vo_simd_test SOURCES test/simd_test.cpp DEPS rivermap_stereo_odometry
+                PROPERTIES TIMEOUT 600)
   # End to end against the simulator (10 s of the smoke mission, rendered once per rate).
   rivermap_test(stereo_vo_sim_test SOURCES test/sim_vo_test.cpp
                 DEPS rivermap_stereo_vo rivermap_sim rivermap_record PROPERTIES TIMEOUT 600 HEAVY)

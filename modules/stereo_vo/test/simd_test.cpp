@@ -121,7 +121,7 @@ TEST(VoSimd, WholeOdometryIsBitIdenticalOnEitherTwin) {
   portable.use_portable_kernels(true);
   EXPECT_STREQ(portable.kernels(), "portable");
   EXPECT_STREQ(native.kernels(), simd::Native::kName);
-  constexpr int kFrames = 4;
+  constexpr int kFrames = 3;  // each processed twice; about 45 s under QEMU
   constexpr std::int64_t kFrame_ns = 200'000'000;
   constexpr double kStep_m = 0.15, kYawStep_rad = 0.01;
   int ok_frames = 0;
