@@ -34,6 +34,30 @@ if(RIVERMAP_SANITIZED OR RIVERMAP_EMULATED)
 else()
   set(RIVERMAP_SLOW_TESTS OFF)
 endif()
+# Emulated, every test's TIMEOUT is this many times its native one (QEMU
+# measured 5-15x slower than natively here, and ctest runs two at once).
+if(RIVERMAP_EMULATED)
+  set(RIVERMAP_TIMEOUT_SCALE 10)
+else()
+  set(RIVERMAP_TIMEOUT_SCALE 1)
+endif()
+
+# rivermap_scale_timeouts(LIST_VAR): multiplies the value after each TIMEOUT
+# in a test-property list by RIVERMAP_TIMEOUT_SCALE.
+function(rivermap_scale_timeouts var)
+  set(out "")
+  set(next_is_timeout OFF)
+  foreach(item IN LISTS ${var})
+    if(next_is_timeout)
+      math(EXPR item "${item} * ${RIVERMAP_TIMEOUT_SCALE}")
+      set(next_is_timeout OFF)
+    elseif(item STREQUAL "TIMEOUT")
+      set(next_is_timeout ON)
+    endif()
+    list(APPEND out "${item}")
+  endforeach()
+  set(${var} "${out}" PARENT_SCOPE)
+endfunction()
 
 # The tests with threads of their own (THREADED below), and what they run:
 # the tsan preset builds and runs only these (`tools/dev`); TSan has nothing
@@ -68,6 +92,7 @@ function(rivermap_test name)
   if(NOT ARG_PROPERTIES)
     set(ARG_PROPERTIES TIMEOUT 120)
   endif()
+  rivermap_scale_timeouts(ARG_PROPERTIES)
   # One label per test (a list value would not survive gtest_discover_tests'
   # PROPERTIES); a heavy test runs in no sanitizer preset anyway.
   if(ARG_HEAVY)

@@ -16,7 +16,9 @@ endif()
 set(RIVERMAP_TEST_MISSION ${CMAKE_BINARY_DIR}/test-data/smoke20.mcap)
 add_test(NAME cli_mission_fixture
          COMMAND rivermap sim --mission smoke --seed 3 --duration 20 --camera-rate 1 --out ${RIVERMAP_TEST_MISSION})
-set_tests_properties(cli_mission_fixture PROPERTIES FIXTURES_SETUP cli_mission TIMEOUT 600 COST 2000)
+set(_rivermap_fixture_properties FIXTURES_SETUP cli_mission TIMEOUT 600 COST 2000)
+rivermap_scale_timeouts(_rivermap_fixture_properties)
+set_tests_properties(cli_mission_fixture PROPERTIES ${_rivermap_fixture_properties})
 
 # The deterministic replays and exit codes (cli_test), and the threaded runs:
 # the realtime runtime and the live recorder (cli_threads_test; release and

@@ -8,8 +8,8 @@
 #   aarch64.sh build [TARGET...]   configure and build build/aarch64
 #   aarch64.sh test [CTEST ARGS]   ctest in build/aarch64, each program under QEMU
 #   aarch64.sh ci           sysroot, then only the CI subset (CI_TARGETS below)
-#                           and its tests: CI's time budget has no room for
-#                           the whole cross build
+#                           in build/aarch64-ci, and its tests: CI's time
+#                           budget has no room for the whole cross build
 #   aarch64.sh insn [FILE]  instructions per mission-second, per module (see
 #                           tools/aarch64/insn_count.c)
 #
@@ -159,16 +159,19 @@ build() {
 
 run_tests() {
   # QEMU runs each test program; the loopback DDS, shared memory and the
-  # threads are the guest's own. Timeouts are longer than natively: emulation
-  # is several times slower, and the timing-sensitive tests allow for it.
-  QEMU_LD_PREFIX="$SYSROOT" ctest --test-dir "$BUILD" -j "$JOBS" --output-on-failure \
-    --timeout 1800 "$@"
+  # threads are the guest's own. Every test's timeout is 10x its native one
+  # (RIVERMAP_TIMEOUT_SCALE), and the timing-sensitive tests allow for
+  # emulation (RIVERMAP_SLOW_TESTS).
+  QEMU_LD_PREFIX="$SYSROOT" ctest --test-dir "$BUILD" -j "$JOBS" --output-on-failure "$@"
 }
 
 case "${1:-all}" in
   all) sysroot; build; run_tests ;;
   ci)
     sysroot
+    # A tree of its own, so that what runs is the subset also where the whole
+    # cross build exists.
+    BUILD="$ROOT/build/aarch64-ci"
     build "${CI_TARGETS[@]}"
     # Programs not built register one placeholder test each (*_NOT_BUILT);
     # the mission fixture needs the rivermap binary, not in the subset.
