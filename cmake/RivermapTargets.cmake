@@ -35,7 +35,7 @@ else()
   set(RIVERMAP_SLOW_TESTS OFF)
 endif()
 # Emulated, every test's TIMEOUT is this many times its native one (QEMU
-# measured 5-15x slower than natively here, and ctest runs two at once).
+# ran the VO twin test 10.7x slower than natively here, and ctest runs two at once).
 if(RIVERMAP_EMULATED)
   set(RIVERMAP_TIMEOUT_SCALE 10)
 else()

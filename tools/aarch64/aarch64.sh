@@ -42,8 +42,8 @@ HOST_PACKAGES=(crossbuild-essential-arm64 qemu-user-static qemu-user)
 
 # What CI cross-builds and runs under QEMU: the VO's NEON twin against the
 # portable code, the replay scheduler and the flight runtime, DDS on the
-# loopback, the safety path (local map, FCL check, velocity limits), and the
-# instruction counter's known answer.
+# loopback, the velocity-limits module (its steps run the local map and the
+# FCL check), and the instruction counter's known answer.
 CI_TARGETS=(stereo_vo_simd_test runtime_test flight_test dds_test velocity_limits_test
             insn_count_probe rivermap_qemu_socket_shim)
 
