@@ -8,6 +8,7 @@
 // one system call. Modules never call it.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
 #include <string_view>
 
