@@ -81,13 +81,21 @@ sysroot() {
   local closure
   closure=$(apt-cache depends --recurse --no-recommends --no-suggests --no-conflicts \
               --no-breaks --no-replaces --no-enhances "${wanted[@]}" | grep -v '^[ <]' | sort -u)
-  local fetch=()
+  local fetch=() info
   for p in $closure; do
     case "$p" in
       *:arm64) fetch+=("$p") ;;
       *-dev|googletest)
-        if apt-cache show --no-all-versions "$p" | grep -qx 'Architecture: all'; then fetch+=("$p"); fi ;;
+        # Read whole, not piped into grep -q: under pipefail, grep leaving
+        # early makes apt-cache die of SIGPIPE now and then, and the package
+        # (Eigen's headers, once) silently dropped out.
+        info=$(apt-cache show --no-all-versions "$p")
+        if [[ "$info" == *$'\nArchitecture: all'* ]]; then fetch+=("$p"); fi ;;
     esac
+  done
+  # What the build cannot do without, checked by name.
+  for p in libeigen3-dev googletest; do
+    [[ " ${fetch[*]} " == *" $p "* ]] || { echo "aarch64: $p is not in the package closure" >&2; return 1; }
   done
   echo "aarch64: fetching ${#fetch[@]} packages"
   mkdir -p "$DEBS"
@@ -117,7 +125,7 @@ sysroot() {
     [ -e "$arch_dir/$lib" ] && continue
     host_family=$(basename "$(dirname "$(readlink -f "/usr/lib/$(cc -dumpmachine)/$lib" 2>/dev/null || echo /none/none)")")
     pick="$arch_dir/$host_family/$lib"
-    [ -e "$pick" ] || pick=$(find "$arch_dir" -mindepth 2 -maxdepth 2 -name "$lib" | sort | head -n 1)
+    [ -e "$pick" ] || pick=$(find "$arch_dir" -mindepth 2 -maxdepth 2 -name "$lib" | sort | sed -n 1p)
     [ -n "$pick" ] || { echo "aarch64: no $lib in the sysroot" >&2; return 1; }
     ln -sfn "${pick#"$arch_dir"/}" "$arch_dir/$lib"
     echo "aarch64: $lib -> ${pick#"$arch_dir"/}"
