@@ -115,6 +115,11 @@ function(rivermap_test name)
   endif()
   if(RIVERMAP_EMULATED)
     target_compile_definitions(${name} PRIVATE RIVERMAP_EMULATED=1)
+    # Test discovery runs the program under the emulator, which preloads the
+    # socket shim (platform/aarch64/toolchain.cmake): build the shim first.
+    if(CMAKE_SYSTEM_PROCESSOR STREQUAL "aarch64")
+      add_dependencies(${name} rivermap_qemu_socket_shim)
+    endif()
   endif()
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES ${ARG_PROPERTIES})
   if(ARG_THREADED AND NOT ARG_NO_TSAN)
