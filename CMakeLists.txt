@@ -42,6 +42,7 @@ endif()
 if(RIVERMAP_BUILD_BENCHMARKS)
   find_package(benchmark REQUIRED)
 endif()
+rivermap_pch_setup()
 
 add_subdirectory(idl)
 add_subdirectory(platform)

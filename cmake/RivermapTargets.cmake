@@ -2,14 +2,21 @@
 # errors; generated code (fastddsgen output) is compiled without them.
 
 set(RIVERMAP_WARNINGS -Wall -Wextra -Wpedantic -Werror)
+include(${CMAKE_CURRENT_LIST_DIR}/RivermapPch.cmake)
 
-# rivermap_library(NAME SOURCES... [DEPS ...])
+# rivermap_library(NAME SOURCES... [DEPS ...] [NO_PCH]) - NO_PCH: a library
+# whose dependencies change how the std headers compile (Aravis's pkg-config
+# flags carry -pthread, which defines _REENTRANT) cannot use the precompiled
+# headers (cmake/RivermapPch.cmake).
 function(rivermap_library name)
-  cmake_parse_arguments(ARG "" "" "SOURCES;DEPS" ${ARGN})
+  cmake_parse_arguments(ARG "NO_PCH" "" "SOURCES;DEPS" ${ARGN})
   add_library(${name} STATIC ${ARG_SOURCES})
   target_compile_options(${name} PRIVATE ${RIVERMAP_WARNINGS})
   target_include_directories(${name} PUBLIC ${PROJECT_SOURCE_DIR})
   target_link_libraries(${name} PUBLIC ${ARG_DEPS})
+  if(NOT ARG_NO_PCH)
+    rivermap_use_pch(${name} library)
+  endif()
 endfunction()
 
 # Sanitizer builds (asan-ubsan, tsan) run 5-50x slower; tests learn it from
@@ -107,6 +114,7 @@ function(rivermap_test name)
   add_executable(${name} ${ARG_SOURCES} $<TARGET_OBJECTS:rivermap_alloc_hook_test>)
   target_compile_options(${name} PRIVATE ${RIVERMAP_WARNINGS})
   target_link_libraries(${name} PRIVATE ${ARG_DEPS} rivermap_test_support GTest::gtest GTest::gmock GTest::gtest_main)
+  rivermap_use_pch(${name} program)
   if(RIVERMAP_SANITIZED)
     target_compile_definitions(${name} PRIVATE RIVERMAP_SANITIZED=1)
   endif()

@@ -52,6 +52,19 @@ add_custom_command(
 add_library(rivermap_msgs_gen STATIC ${gen_sources} ${schema_cpp})
 target_include_directories(rivermap_msgs_gen PUBLIC ${GEN_DIR})
 target_link_libraries(rivermap_msgs_gen PUBLIC fastcdr fastrtps)
+# Its PubSubTypes sources share these headers (cmake/RivermapPch.cmake):
+# imagePubSubTypes.cxx compiled in 2.6 s with them precompiled, 5.5 s
+# without. The type sources need only Fast CDR's and are faster without
+# (image.cxx: 2.0 s, against 2.9 s with them).
+if(RIVERMAP_PCH_ACTIVE)
+  target_precompile_headers(rivermap_msgs_gen PRIVATE
+    <fastcdr/Cdr.h> <fastcdr/FastBuffer.h> <fastcdr/exceptions/BadParamException.h>
+    <fastdds/dds/topic/TopicDataType.hpp> <fastrtps/utils/fixed_size_string.hpp> <fastrtps/utils/md5.h>
+    <array> <bitset> <map> <string> <utility> <vector>)
+  set(type_sources ${gen_sources})
+  list(FILTER type_sources EXCLUDE REGEX "PubSubTypes\\.cxx$")
+  set_source_files_properties(${type_sources} ${schema_cpp} PROPERTIES SKIP_PRECOMPILE_HEADERS ON)
+endif()
 
 # The typed topic table (topics.hpp) and type-erased codecs over it.
 rivermap_library(rivermap_msgs SOURCES topics.cpp DEPS rivermap_msgs_gen rivermap_core)

@@ -7,7 +7,8 @@ pkg_check_modules(ARAVIS REQUIRED IMPORTED_TARGET aravis-0.8)
 
 rivermap_library(rivermap_aravis_camera
   SOURCES camera_api.cpp scripted_camera.cpp aravis_api.cpp aravis_camera.cpp stereo_pair.cpp
-  DEPS rivermap_msgs rivermap_config rivermap_clock rivermap_core Threads::Threads)
+  DEPS rivermap_msgs rivermap_config rivermap_clock rivermap_core Threads::Threads
+  NO_PCH)
 target_link_libraries(rivermap_aravis_camera PRIVATE PkgConfig::ARAVIS)
 
 if(RIVERMAP_BUILD_TESTS)
