@@ -35,8 +35,10 @@ endforeach()
 
 # The default mission is generated once into build/test-cache (shared by the
 # presets) and replayed; generating it takes minutes.
-rivermap_test(default_mission_test SOURCES cli/default_mission_test.cpp PROPERTIES TIMEOUT 900 HEAVY)
+rivermap_test(default_mission_test SOURCES cli/default_mission_test.cpp
+              PROPERTIES TIMEOUT 900 FIXTURES_REQUIRED cli_mission HEAVY)
 target_compile_definitions(default_mission_test PRIVATE RIVERMAP_CLI_PATH="${RIVERMAP_CLI}"
+                                                        RIVERMAP_TEST_MISSION="${RIVERMAP_TEST_MISSION}"
                                                         RIVERMAP_SHARED_TEST_CACHE="${CMAKE_SOURCE_DIR}/build/test-cache")
 add_dependencies(default_mission_test rivermap)
 

@@ -1,8 +1,10 @@
 // The default mission end to end: `rivermap run` with no input generates the
-// smoke mission (fixed seed) on first use, caches it, and replays it with the
-// same digest every time, with and without DDS. Heavy: generating the mission
-// renders ~500 stereo pairs, so the sanitizer presets skip it (the 20 s
-// fixture mission covers generation and replay there, in cli_test).
+// smoke mission (fixed seed) on first use, caches it, replays it, and uses
+// the cache on the next run; and a replay's digest is the same with and
+// without DDS (on the 20 s fixture mission: a second replay of the default
+// mission took 84 s). Heavy: generating the mission renders ~500 stereo
+// pairs, so the sanitizer presets skip it (the fixture mission covers
+// generation and replay there, in cli_test).
 #include <gtest/gtest.h>
 
 #include <filesystem>
@@ -42,7 +44,7 @@ bool has_default_mission(const std::string& dir) {
 
 // Its cache is shared by the build presets (RIVERMAP_SHARED_TEST_CACHE), so
 // a developer's debug build reuses what the release run generated.
-TEST(Cli, DefaultMissionDigestIsTheSameOnEveryRunAndOverDds) {
+TEST(Cli, DefaultMissionIsGeneratedOnceCachedAndReplayed) {
   const std::string cache = RIVERMAP_SHARED_TEST_CACHE;
   const bool cached = has_default_mission(cache);
   std::set<std::string> before;
@@ -51,12 +53,14 @@ TEST(Cli, DefaultMissionDigestIsTheSameOnEveryRunAndOverDds) {
   const CliRun a = rivermap("run --no-products --out '" + tmpdir() + "/a' --no-dds", cache);
   ASSERT_EQ(a.code, 0) << a.out;
   EXPECT_TRUE(has_default_mission(cache));
-  // outputs also published on loopback DDS
-  const CliRun b = rivermap("run --no-products --out '" + tmpdir() + "/b'", cache);
-  ASSERT_EQ(b.code, 0) << b.out;
   ASSERT_EQ(last_line(a.out).rfind("digest: ", 0), 0u) << a.out;
   EXPECT_EQ(last_line(a.out).size(), std::string("digest: ").size() + 64);
-  EXPECT_EQ(last_line(a.out), last_line(b.out));
+  // The second run finds the cached file. Only the watchdog runs: the whole
+  // graph again would spend 84 s on what the first run showed.
+  rivermap::test::write_file(tmpdir() + "/watchdog.yaml", "graph:\n  modules: [sensor_watchdog]\n");
+  const CliRun b = rivermap("run --no-products --config '" + tmpdir() + "/watchdog.yaml' --out '" + tmpdir() + "/b'", cache);
+  ASSERT_EQ(b.code, 0) << b.out;
+  ASSERT_EQ(last_line(b.out).rfind("digest: ", 0), 0u) << b.out;
   // It generates exactly when its file was not cached (an older version's
   // file may lie beside it in a developer's tree).
   const std::size_t gen = a.out.find("generating the default mission");
@@ -78,6 +82,18 @@ TEST(Cli, DefaultMissionDigestIsTheSameOnEveryRunAndOverDds) {
   const CliRun info = rivermap("info '" + tmpdir() + "/a/outputs.mcap'", cache);
   ASSERT_EQ(info.code, 0) << info.out;
   EXPECT_NE(info.out.find("rt/system/health"), std::string::npos) << info.out;
+}
+
+// Publishing the outputs on loopback DDS changes nothing the modules compute.
+TEST(Cli, DigestIsTheSameWithAndWithoutDds) {
+  const std::string mission = std::string("'") + RIVERMAP_TEST_MISSION + "'";
+  const std::string cache = tmpdir() + "/cache";
+  const CliRun quiet = rivermap("run --no-products " + mission + " --no-dds --out '" + tmpdir() + "/quiet'", cache);
+  ASSERT_EQ(quiet.code, 0) << quiet.out;
+  const CliRun dds = rivermap("run --no-products " + mission + " --out '" + tmpdir() + "/dds'", cache);
+  ASSERT_EQ(dds.code, 0) << dds.out;
+  ASSERT_EQ(last_line(quiet.out).rfind("digest: ", 0), 0u) << quiet.out;
+  EXPECT_EQ(last_line(quiet.out), last_line(dds.out));
 }
 
 }  // namespace
