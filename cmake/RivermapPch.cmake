@@ -1,13 +1,14 @@
-# Precompiled headers. Most of a translation unit's compile time here is
-# spent parsing the same std, Eigen and gtest headers (a typical test file:
-# ~4 s of its ~10 s), once per file and once per build preset; CI builds the
-# tree five times. With GCC, every project target reads one precompiled
-# header per kind of target instead of parsing them again.
+# Precompiled headers. A third of a test source's compile time here went to
+# parsing the same std, Eigen and gtest headers (se3_test.cpp: 11.9 s, and
+# 7.7 s with them precompiled), once per file and per build configuration;
+# CI builds the tree in four GCC configurations. With GCC, every project
+# target reads one precompiled header per kind of target instead.
 #
 # GCC rejects a precompiled header built with other code-generation flags
-# (-fPIC against -fPIE, another -g level), and then silently parses the
-# headers again. Hence one donor target per kind, each compiled exactly like
-# its users:
+# (-fPIC against -fPIE, another -g level) or with macros the headers look at
+# defined otherwise than in the user, and falls back to the header text:
+# slow, and an error in a target without Eigen's include path. Hence one
+# donor target per kind, each compiled exactly like its users:
 #   rivermap_pch_library  static libraries (-fPIC): std and Eigen
 #   rivermap_pch_program  test programs (-fPIE): std, Eigen, gtest
 # Extra -D definitions on a user (e.g. RIVERMAP_CLI_PATH) do not invalidate
@@ -15,16 +16,17 @@
 # benchmarks, which lack gtest's GTEST_HAS_PTHREAD, parse their headers (ten
 # programs of one source each would gain less than a donor of their own costs).
 #
-# GCC 12 does not keep `#pragma GCC diagnostic` in a precompiled header (GCC
-# 13 does). libstdc++'s char_traits.h turns off three middle-end warnings
-# around its inlined copies that way; without that, -O3 std::string code
-# trips them falsely (GCC's PR 105329 family). Users of the precompiled
+# GCC 12 does not carry `#pragma GCC diagnostic` state through a
+# precompiled header. libstdc++'s char_traits.h turns off three middle-end
+# warnings around its inlined copies that way; without that, -O3
+# std::string code trips them falsely (a vector<string>::push_back in
+# replay_scheduler_test.cpp did: -Warray-bounds). Users of the precompiled
 # headers turn them off instead, and so lose them for their own code too;
 # the asan-ubsan preset checks bounds at run time.
 #
 # The headers are forced in ahead of every source, which hides a missing
-# #include; `-DRIVERMAP_PCH=OFF` builds without them (so does the clang fuzz
-# preset: clang's precompiled headers refuse differing definitions).
+# #include; `-DRIVERMAP_PCH=OFF` builds without them, and so does the clang
+# fuzz preset (only GCC's rules above were worked out).
 option(RIVERMAP_PCH "Precompile the common std, Eigen and gtest headers (GCC)" ON)
 
 set(RIVERMAP_PCH_ACTIVE OFF)
