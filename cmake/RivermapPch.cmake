@@ -13,8 +13,9 @@
 #   rivermap_pch_program  test programs (-fPIE): std, Eigen, gtest
 # Extra -D definitions on a user (e.g. RIVERMAP_CLI_PATH) do not invalidate
 # them: no precompiled header mentions them. A missing one does: the
-# benchmarks, which lack gtest's GTEST_HAS_PTHREAD, parse their headers (ten
-# programs of one source each would gain less than a donor of their own costs).
+# benchmarks, which lack gtest's GTEST_HAS_PTHREAD, parse their headers: ten
+# programs of one source each, built in the release preset only. A donor of
+# their own (a donor's header takes ~17 s to compile) was not tried.
 #
 # GCC 12 does not carry `#pragma GCC diagnostic` state through a
 # precompiled header. libstdc++'s char_traits.h turns off three middle-end
