@@ -105,6 +105,8 @@ Status SlidingWindow::configure(const SlidingWindowConfig& c) {
   }
   if (!(c.gps_gate_chi2 > 0.0)) return Status(ErrorCode::kConfig, "gps_gate_chi2 must be > 0");
   if (!(c.gate_growth_m2_s >= 0.0)) return Status(ErrorCode::kConfig, "gate_growth_m2_s must be >= 0");
+  if (c.gps_relock_fixes < 0) return Status(ErrorCode::kConfig, "gps_relock_fixes must be >= 0");
+  if (!(c.gps_relock_span_s >= 0.0)) return Status(ErrorCode::kConfig, "gps_relock_span_s must be >= 0");
   if (!(c.start_position_sigma_m > 0.0) || !(c.start_roll_pitch_sigma_rad > 0.0) || !(c.start_yaw_sigma_rad > 0.0) ||
       !(c.start_bias_sigma_rad_s > 0.0)) {
     return Status(ErrorCode::kConfig, "start_*_sigma must be > 0");
@@ -183,6 +185,8 @@ void SlidingWindow::reset() {
   head_ = 0;
   count_ = 0;
   anchored_ = false;
+  gated_run_ = 0;
+  gated_run_start_ns_ = 0;
   newest_cov_ = Matrix6d::Identity();
   prior_ = PosePriorMeasurement{};
 }
@@ -240,6 +244,17 @@ void SlidingWindow::predict_new_node(const NodeInput& in, Node& out) const {
     out.input.vo.sqrt_information = s.asDiagonal();
     out.input.vo.active = true;
   }
+}
+
+void SlidingWindow::shift_window(const Eigen::Vector3d& shift_m, Node& fresh) {
+  // Translation only: the relative geometry, the attitudes and the prior's
+  // information are unchanged.
+  for (int i = 0; i < count_; ++i) {
+    Node& nd = node(i);
+    for (int a = 0; a < 3; ++a) nd.pose[static_cast<std::size_t>(a)] += shift_m[a];
+  }
+  for (int a = 0; a < 3; ++a) fresh.pose[static_cast<std::size_t>(a)] += shift_m[a];
+  prior_.t_lin_m += shift_m;
 }
 
 void SlidingWindow::load(Level& level) {
@@ -471,17 +486,7 @@ Result<WindowUpdateReport> SlidingWindow::add_node(const NodeInput& in) {
     const Eigen::Vector3d antenna = pred * fresh.input.gps.lever_arm_body_m;
     const Eigen::Vector3d innovation = fresh.input.gps.antenna_position_world_m - antenna;
     if (!anchored_) {
-      // Shift the window and the prior onto the fix (translation only).
-      for (int i = 0; i < count_; ++i) {
-        Node& nd = node(i);
-        nd.pose[0] += innovation.x();
-        nd.pose[1] += innovation.y();
-        nd.pose[2] += innovation.z();
-      }
-      fresh.pose[0] += innovation.x();
-      fresh.pose[1] += innovation.y();
-      fresh.pose[2] += innovation.z();
-      prior_.t_lin_m += innovation;
+      shift_window(innovation, fresh);
       anchored_ = true;
       report.gps_anchored_now = true;
     } else {
@@ -492,9 +497,21 @@ Result<WindowUpdateReport> SlidingWindow::add_node(const NodeInput& in) {
       const Eigen::Matrix3d innov_cov = gps_cov + r_wb * newest_cov_.topLeftCorner<3, 3>() * r_wb.transpose() +
                                         config_.gate_growth_m2_s * std::max(dt_s, 0.0) * Eigen::Matrix3d::Identity();
       const double chi2 = innovation.dot(innov_cov.ldlt().solve(innovation));
-      if (!(chi2 <= config_.gps_gate_chi2)) {
-        fresh.input.gps.active = false;
-        report.gps_gated = true;
+      if (chi2 <= config_.gps_gate_chi2) {
+        gated_run_ = 0;
+      } else {
+        if (gated_run_ == 0) gated_run_start_ns_ = in.t_ns;
+        ++gated_run_;
+        const double run_span_s = static_cast<double>(in.t_ns - gated_run_start_ns_) / kNsPerS;
+        if (config_.gps_relock_fixes > 0 && gated_run_ >= config_.gps_relock_fixes &&
+            run_span_s >= config_.gps_relock_span_s) {
+          shift_window(innovation, fresh);
+          gated_run_ = 0;
+          report.gps_relocked = true;
+        } else {
+          fresh.input.gps.active = false;
+          report.gps_gated = true;
+        }
       }
     }
   }

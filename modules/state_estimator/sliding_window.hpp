@@ -54,6 +54,17 @@
 // gps_gate_chi2 makes the fix inactive and counts it as rejected; accepted
 // fixes still carry a robust loss.
 //
+// Re-anchoring: the gate trusts the window's covariance. When the window is
+// wrong by more than it thinks (a long VO outage on the constant-velocity
+// edge while GPS is lost: the position error grows with the velocity error
+// times the time, the covariance only with its square root), every later
+// fix fails the gate and the estimate never comes back: a lock-out. So
+// gps_relock_fixes consecutive gated fixes that span gps_relock_span_s
+// shift the window onto the last of them, as the first fix does, and that
+// fix is used. A GPS fault that lasts as long (a multipath walk, not a
+// jump) then moves the estimate too: with no other absolute reference the
+// fixes that agree with each other for that long are taken as the truth.
+//
 // Memory: everything is allocated in configure(); add_node() performs no
 // heap allocation (test/sliding_window_test.cpp).
 #pragma once
@@ -83,6 +94,11 @@ struct SlidingWindowConfig {
   double rejected_weight = 0.25;                         // final IRLS weight below: counted as rejected
   double gps_gate_chi2 = 16.27;                          // 3 dof, 0.1 % tail
   double gate_growth_m2_s = 1.0;                         // [m^2/s] position variance growth since the last solve
+  // Gate lock-out (see "Re-anchoring"): this many consecutive gated fixes,
+  // the first and the last at least gps_relock_span_s apart, re-anchor the
+  // window on the last of them (0: never).
+  int gps_relock_fixes = 5;
+  double gps_relock_span_s = 1.5;
   // Start prior on the first node.
   double start_position_sigma_m = 100.0;                 // gauge about the origin: GPS fixes take over
   double start_roll_pitch_sigma_rad = 0.2;
@@ -129,6 +145,7 @@ struct WindowUpdateReport {
   bool gps_gated = false;           // this node's fix failed the innovation gate
   bool vo_predicted = false;        // no VO: the edge is the constant-velocity prediction
   bool gps_anchored_now = false;    // this node's fix anchored the window
+  bool gps_relocked = false;        // this node's fix re-anchored the window after a gate lock-out
   int vo_downweighted = 0;          // active VO edges in the window with weight < rejected_weight
   double newest_vo_weight = 1.0;    // IRLS weight of the VO edge into this node (1: none or not down-weighted)
   int gps_downweighted = 0;         // active fixes in the window with weight < rejected_weight
@@ -182,6 +199,8 @@ class SlidingWindow {
   const Node& node(int i) const;
   void predict_new_node(const NodeInput& in, Node& out) const;
   void marginalize_oldest();
+  // Moves every node, the new one and the prior's linearization point by shift_m (world).
+  void shift_window(const Eigen::Vector3d& shift_m, Node& fresh);
   // The "Gauge" rule after a solve; false (nothing moved) with a fix in the window.
   bool hold_gauge(const Se3& oldest_before);
   void load(Level& level);
@@ -193,6 +212,8 @@ class SlidingWindow {
   int head_ = 0;  // ring index of the oldest node
   int count_ = 0;
   bool anchored_ = false;
+  int gated_run_ = 0;                   // consecutive gated fixes
+  std::int64_t gated_run_start_ns_ = 0;  // [ns] the first of them
   PosePriorMeasurement prior_;
   Eigen::Quaterniond start_orientation_ = Eigen::Quaterniond::Identity();
   Matrix6d newest_cov_ = Matrix6d::Identity();

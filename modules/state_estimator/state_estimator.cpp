@@ -69,6 +69,8 @@ Status StateEstimator::configure(runtime::ModuleContext& ctx) {
   wc.start_bias_sigma_rad_s = cfg->get_double("gyro_bias_sigma_rad_s");
   wc.start_yaw_sigma_rad = cfg->get_double("start_yaw_sigma_rad");
   wc.start_position_sigma_m = cfg->get_double("start_position_sigma_m");
+  wc.gps_relock_fixes = static_cast<int>(cfg->get_int("gps_relock_fixes"));
+  wc.gps_relock_span_s = cfg->get_double("gps_relock_span_s");
   constexpr se::LossKind kLosses[] = {se::LossKind::kNone, se::LossKind::kHuber, se::LossKind::kCauchy};
   wc.vo_loss = se::RobustLoss{kLosses[cfg->get_enum_index("vo_loss")], cfg->get_double("vo_loss_scale")};
   wc.gps_loss = se::RobustLoss{se::LossKind::kCauchy, cfg->get_double("gps_loss_scale")};
@@ -388,6 +390,10 @@ void StateEstimator::on_vo(const msg::VisualOdometry& m) {
       fault(runtime::Severity::kInfo, kFaultGpsRejected, "gps fix rejected by the innovation gate");
     } else {
       ++counters_.gps_used;
+    }
+    if (r->gps_relocked) {
+      ++counters_.gps_relocked;
+      fault(runtime::Severity::kWarning, kFaultGpsRelocked, "gps gate lock-out: window re-anchored on the fix");
     }
   }
   if (r->gps_downweighted > 0) ++counters_.gps_downweighted;

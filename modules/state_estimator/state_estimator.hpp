@@ -49,6 +49,8 @@
 //   kFaultVoFailed     warning  VO not OK for this node: IMU / GPS carry on (cleared on OK)
 //   kFaultGpsRejected  info     a fix failed the innovation gate or was down-weighted
 //   kFaultVoRejected   info     the VO edge into the newest node was down-weighted by its loss
+//   kFaultGpsRelocked  warning  gps_relock_fixes consecutive gated fixes: the window was
+//                               re-anchored on the last (a gate lock-out; sliding_window.hpp)
 //   kFaultSolver       error    the window could not be solved: it restarts empty
 //   kFaultPublish      error
 //
@@ -77,8 +79,9 @@ class StateEstimator final : public runtime::Module {
   static constexpr std::uint16_t kFaultSolver = 704;
   static constexpr std::uint16_t kFaultPublish = 705;
   static constexpr std::uint16_t kFaultVoRejected = 706;
+  static constexpr std::uint16_t kFaultGpsRelocked = 707;
 
-  static constexpr std::array<config::ParamSpec, 27> kParams{{
+  static constexpr std::array<config::ParamSpec, 29> kParams{{
       {.key = "vo_loss", .type = config::ParamType::kEnum, .unit = "", .default_value = "cauchy",
        .choices = "none|huber|cauchy", .description = "robust loss of the VO edges"},
       {.key = "vo_loss_scale", .type = config::ParamType::kDouble, .unit = "sigma", .default_value = "3", .min = 0.1,
@@ -107,6 +110,10 @@ class StateEstimator final : public runtime::Module {
        .max = 10000, .description = "world ENU origin, above the WGS84 ellipsoid"},
       {.key = "gps_lever_arm_m", .type = config::ParamType::kDoubleList, .unit = "m", .default_value = "[0, 0, 0]",
        .min = -5, .max = 5, .min_len = 3, .max_len = 3, .description = "antenna in the body (FRD)"},
+      {.key = "gps_relock_fixes", .type = config::ParamType::kInt, .unit = "1", .default_value = "5", .min = 0,
+       .max = 1000, .description = "consecutive gated fixes that re-anchor the window on the last (0: never)"},
+      {.key = "gps_relock_span_s", .type = config::ParamType::kDouble, .unit = "s", .default_value = "1.5", .min = 0,
+       .max = 3600, .description = "the re-anchoring fixes span at least this"},
       {.key = "gps_sigma_m", .type = config::ParamType::kDouble, .unit = "m", .default_value = "2.5", .min = 0.01,
        .max = 1000, .description = "when the fix has no covariance"},
       {.key = "water_level_z_m", .type = config::ParamType::kDouble, .unit = "m", .default_value = "0", .min = -1000,
@@ -138,7 +145,7 @@ class StateEstimator final : public runtime::Module {
   struct Counters {
     std::uint64_t nodes = 0, vo_ok = 0, vo_failed = 0, vo_bridged = 0, vo_dropped = 0, vo_downweighted = 0;
     std::uint64_t imu = 0, imu_bad = 0, imu_out_of_order = 0, imu_gaps = 0, gyro_edges = 0, inclinometer = 0;
-    std::uint64_t gps = 0, gps_bad = 0, gps_used = 0, gps_gated = 0, gps_downweighted = 0;
+    std::uint64_t gps = 0, gps_bad = 0, gps_used = 0, gps_gated = 0, gps_downweighted = 0, gps_relocked = 0;
     std::uint64_t altimeter = 0, altimeter_bad = 0, altimeter_used = 0;
     std::uint64_t solver_failures = 0, poses = 0, highrate = 0;
   };

@@ -2,7 +2,8 @@
 // measurements give the truth back), the marginalization against a batch
 // solve of the whole trajectory (the Schur prior is exact at the optimum),
 // the GPS innovation gate on a 50 m jump, covariance growth through a VO
-// outage, bad input, and no heap allocation per node.
+// outage, the re-anchoring after a gate lock-out, bad input, and no heap
+// allocation per node.
 #include "modules/state_estimator/sliding_window.hpp"
 
 #include <gtest/gtest.h>
@@ -208,6 +209,69 @@ TEST(SlidingWindow, AVoOutageGrowsTheCovarianceAndTheGyroCarriesTheAttitude) {
   EXPECT_FALSE(back->vo_predicted);
   const double var_back = w.newest_covariance().topLeftCorner<3, 3>().trace();
   EXPECT_LT(var_back - last_var, 0.2 * outage_var_m2);
+}
+
+// VO and GPS are lost together at node kOut while the vehicle slows from
+// 3 m/s to 0.9 m/s along the same path; the window goes on at the old
+// velocity (the constant-velocity edge). When the fixes come back the
+// estimate is ~34 m off with a covariance of a few metres, so each fix
+// fails the gate. Returns the error at the last node, the worst error over
+// the last kTail nodes and the number of gated and re-anchoring fixes.
+struct LockOut {
+  double final_m = 0.0, tail_worst_m = 0.0;
+  int gated = 0, relocked = 0;
+};
+LockOut gps_lock_out(int relock_fixes) {
+  constexpr int kOut = 60, kBack = 300, kEnd = 450, kTail = 60;
+  constexpr double kSlowFraction = 0.3;
+  SlidingWindowConfig c = config_for(20);
+  c.gps_relock_fixes = relock_fixes;
+  SlidingWindow w;
+  EXPECT_TRUE(w.configure(c).is_ok());
+  Noise noise;
+  noise.vo = 1.0;
+  noise.gps = 1.0;
+  const auto slowed = [&](int k) {
+    return k < kOut ? truth(k).t_m : Eigen::Vector3d(truth(kOut).t_m + kSlowFraction * (truth(k).t_m - truth(kOut).t_m));
+  };
+  LockOut out;
+  for (int k = 0; k < kEnd; ++k) {
+    const bool lost = k >= kOut;
+    NodeInput in = make_input(k, noise, !lost, !lost || k >= kBack);
+    if (in.gps.active) {
+      in.gps.antenna_position_world_m += slowed(k) - truth(k).t_m;
+    }
+    in.altimeter.height_above_water_m = slowed(k).z();
+    auto r = w.add_node(in);
+    EXPECT_TRUE(r.is_ok()) << k;
+    if (!r) return out;
+    out.gated += r->gps_gated ? 1 : 0;
+    out.relocked += r->gps_relocked ? 1 : 0;
+    const double err_m = (w.newest_position_m() - slowed(k)).norm();
+    if (k >= kEnd - kTail) out.tail_worst_m = std::max(out.tail_worst_m, err_m);
+    out.final_m = err_m;
+  }
+  return out;
+}
+
+TEST(SlidingWindow, AGateLockOutIsEndedByReAnchoringOnTheFixes) {
+  const LockOut never = gps_lock_out(0);
+  const LockOut relock = gps_lock_out(SlidingWindowConfig{}.gps_relock_fixes);
+  std::printf("after the outage: without re-anchoring final %.2f m, %d fixes gated; with it final %.2f m, worst of "
+              "the last 4 s %.2f m, %d gated, %d re-anchored\n",
+              never.final_m, never.gated, relock.final_m, relock.tail_worst_m, relock.gated, relock.relocked);
+  // The fault: every one of the 30 fixes after the outage is gated and the
+  // error keeps growing (2.1 m/s for 26 s).
+  EXPECT_EQ(never.gated, 30);
+  EXPECT_GT(never.final_m, 40.0);
+  // Re-anchored on the sixth gated fix (the fifth spans only 1.33 s), then
+  // the fixes are used again. The window still carries the old velocity in
+  // its constant-velocity edges, which the fixes wear down slowly (the
+  // error peaked at 7.2 m 5 s later, when measured): so within 3 sigma of
+  // the GPS at the end and 4 sigma over the last 4 s, not 1 sigma.
+  EXPECT_GE(relock.relocked, 1);
+  EXPECT_LT(relock.final_m, 3.0 * kGpsSigmaM);
+  EXPECT_LT(relock.tail_worst_m, 4.0 * kGpsSigmaM);
 }
 
 // A gyro with a constant bias (the simulator's 0.2 deg/s class) and noisy
