@@ -214,9 +214,10 @@ TEST(SlidingWindow, AVoOutageGrowsTheCovarianceAndTheGyroCarriesTheAttitude) {
 // VO and GPS are lost together at node kOut while the vehicle slows from
 // 3 m/s to 0.9 m/s along the same path; the window goes on at the old
 // velocity (the constant-velocity edge). When the fixes come back the
-// estimate is ~34 m off with a covariance of a few metres, so each fix
-// fails the gate. Returns the error at the last node, the worst error over
-// the last kTail nodes and the number of gated and re-anchoring fixes.
+// estimate is 48.6 m off (measured) with a covariance of a few metres, so
+// each fix fails the gate. Returns the error at the last node, the worst
+// error over the last kTail nodes and the number of gated and re-anchoring
+// fixes.
 struct LockOut {
   double final_m = 0.0, tail_worst_m = 0.0;
   int gated = 0, relocked = 0;
@@ -267,8 +268,8 @@ TEST(SlidingWindow, AGateLockOutIsEndedByReAnchoringOnTheFixes) {
   // Re-anchored on the sixth gated fix (the fifth spans only 1.33 s), then
   // the fixes are used again. The window still carries the old velocity in
   // its constant-velocity edges, which the fixes wear down slowly (the
-  // error peaked at 7.2 m 5 s later, when measured): so within 3 sigma of
-  // the GPS at the end and 4 sigma over the last 4 s, not 1 sigma.
+  // error peaked at 7.15 m about 5 s later, when measured): so within 3
+  // sigma of the GPS at the end and 4 sigma over the last 4 s, not 1 sigma.
   EXPECT_GE(relock.relocked, 1);
   EXPECT_LT(relock.final_m, 3.0 * kGpsSigmaM);
   EXPECT_LT(relock.tail_worst_m, 4.0 * kGpsSigmaM);
