@@ -3,7 +3,8 @@
 // 20 Hz): it tracks the truth with no start pose, publishes the pose at the
 // camera rate and the propagated pose at the IMU rate, and every bad input
 // (NaN, out of order, VO failure, a 50 m GPS jump, an IMU gap) becomes a
-// health event while the state stays finite and right. No allocation per
+// health event while the state stays finite and right; a GPS offset that
+// lasts re-anchors the window (a gate lock-out) and is reported. No allocation per
 // message after configure.
 #include "modules/state_estimator/state_estimator.hpp"
 
@@ -118,7 +119,7 @@ class StateEstimatorModule : public ::testing::Test {
   void fly(TimeNs from, TimeNs to, Hook&& hook) {
     TimeNs next_vo = from + kVoPeriodNs;
     for (TimeNs t = from; t <= to; t += kImuPeriodNs) {
-      if ((t - kT0) % kGpsPeriodNs == 0) gps(t, t == jump_at_ ? jump_ : Eigen::Vector3d::Zero());
+      if ((t - kT0) % kGpsPeriodNs == 0) gps(t, jumped(t) ? jump_ : Eigen::Vector3d::Zero());
       if ((t - kT0) % kAltPeriodNs == 0) altimeter(t);
       imu(t);
       // The VO of a pair arrives kLatencyNs after it.
@@ -153,8 +154,10 @@ class StateEstimatorModule : public ::testing::Test {
   msg::GpsFix gps_;
   msg::Altimeter alt_;
   TimeNs last_vo_ = kT0;
-  TimeNs jump_at_ = -1;  // the fix at this time is moved by jump_
+  TimeNs jump_at_ = -1;     // the fix at this time is moved by jump_
+  TimeNs jump_until_ = 0;   // and every fix up to this time, when later
   Eigen::Vector3d jump_ = Eigen::Vector3d::Zero();
+  bool jumped(TimeNs t) const { return t == jump_at_ || (t >= jump_at_ && t <= jump_until_); }
 };
 
 TEST_F(StateEstimatorModule, TracksTheTruthWithoutAStartPoseAtBothRates) {
@@ -211,6 +214,54 @@ TEST_F(StateEstimatorModule, AFiftyMetreGpsJumpIsRejectedAndReported) {
   EXPECT_LT(position_error(), 1.0);
   fly(kT0 + 15 * kNsPerSecond + kGpsPeriodNs + 110'000'000, kT0 + 20 * kNsPerSecond);
   EXPECT_EQ(module_->counters().gps_gated, 1u);  // the honest fixes after it are taken
+  EXPECT_LT(position_error(), 1.0);
+}
+
+// Every fix from 15 s on is 50 m off (to the window, the same as the
+// estimate being 50 m off after a long outage). The gate rejects the first
+// ones; the fifth, 2 s after the first (gps_relock_fixes 5, span 1.5 s),
+// re-anchors the window on the fixes, which is reported, and the estimate
+// follows them. With gps_relock_fixes 0 every one of them is rejected.
+TEST_F(StateEstimatorModule, ALastingGpsOffsetReAnchorsTheWindowAndIsReported) {
+  const TimeNs from = kT0 + 15 * kNsPerSecond;
+  const TimeNs to = kT0 + 25 * kNsPerSecond;
+  const Eigen::Vector3d offset(50.0, 0.0, 0.0);
+  const auto error_from_offset_truth = [&] {
+    const msg::PoseEstimate& p = module_->last_pose();
+    const Eigen::Vector3d est(p.position_m()[0], p.position_m()[1], p.position_m()[2]);
+    return (est - truth(static_cast<TimeNs>(p.timestamp_sample())).t_m - offset).norm();
+  };
+  jump_at_ = from;
+  jump_until_ = to;
+  jump_ = offset;
+  // Up to the fourth offset fix (16.5 s): gated, not re-anchored.
+  fly(kT0, from + 3 * kGpsPeriodNs + 100'000'000);
+  EXPECT_EQ(module_->counters().gps_gated, 4u);
+  EXPECT_EQ(module_->counters().gps_relocked, 0u);
+  EXPECT_EQ(health().fault_code, StateEstimator::kFaultGpsRejected);
+  EXPECT_LT(position_error(), 1.0);
+  // The fifth (17 s) re-anchors.
+  fly(from + 3 * kGpsPeriodNs + 110'000'000, from + 4 * kGpsPeriodNs + 100'000'000);
+  EXPECT_EQ(module_->counters().gps_relocked, 1u);
+  EXPECT_EQ(module_->counters().gps_gated, 4u);
+  EXPECT_EQ(health().fault_code, StateEstimator::kFaultGpsRelocked);
+  EXPECT_EQ(health().fault_severity, runtime::Severity::kWarning);
+  EXPECT_LT(error_from_offset_truth(), 2.0);
+  // Later offset fixes agree with the window: used, no second re-anchoring.
+  fly(from + 4 * kGpsPeriodNs + 110'000'000, to);
+  EXPECT_EQ(module_->counters().gps_relocked, 1u);
+  EXPECT_EQ(module_->counters().gps_gated, 4u);
+  EXPECT_LT(error_from_offset_truth(), 1.0);
+  std::printf("re-anchored after %llu gated fixes; error from the offset truth at 25 s %.3f m\n",
+              static_cast<unsigned long long>(module_->counters().gps_gated), error_from_offset_truth());
+
+  // The same flight with the re-anchoring off: every offset fix is gated
+  // (15.0 to 24.5 s: the one at 25 s has no node yet).
+  configure("state_estimator:\n  gps_relock_fixes: 0\n");
+  last_vo_ = kT0;
+  fly(kT0, to);
+  EXPECT_EQ(module_->counters().gps_relocked, 0u);
+  EXPECT_EQ(module_->counters().gps_gated, 20u);
   EXPECT_LT(position_error(), 1.0);
 }
 
