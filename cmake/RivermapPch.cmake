@@ -15,7 +15,8 @@
 # them: no precompiled header mentions them. A missing one does: the
 # benchmarks, which lack gtest's GTEST_HAS_PTHREAD, parse their headers: ten
 # programs of one source each, built in the release preset only. A donor of
-# their own (a donor's header takes ~17 s to compile) was not tried.
+# their own (a donor's header took 12-18 s to compile in release builds
+# here) was not tried.
 #
 # GCC 12 does not carry `#pragma GCC diagnostic` state through a
 # precompiled header. libstdc++'s char_traits.h turns off three middle-end

@@ -267,9 +267,9 @@ TEST(SlidingWindow, AGateLockOutIsEndedByReAnchoringOnTheFixes) {
   EXPECT_GT(never.final_m, 40.0);
   // Re-anchored on the sixth gated fix (the fifth spans only 1.33 s), then
   // the fixes are used again. The window still carries the old velocity in
-  // its constant-velocity edges, which the fixes wear down slowly (the
-  // error peaked at 7.15 m about 5 s later, when measured): so within 3
-  // sigma of the GPS at the end and 4 sigma over the last 4 s, not 1 sigma.
+  // its constant-velocity edges, which the fixes wear down slowly (when
+  // measured: 5.78 m at the end, 7.69 m at worst over the last 4 s): so
+  // within 3 sigma of the GPS at the end and 4 sigma over the last 4 s.
   EXPECT_GE(relock.relocked, 1);
   EXPECT_LT(relock.final_m, 3.0 * kGpsSigmaM);
   EXPECT_LT(relock.tail_worst_m, 4.0 * kGpsSigmaM);
