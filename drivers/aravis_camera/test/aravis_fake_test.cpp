@@ -614,9 +614,18 @@ TEST_F(FakeGv, DeviceTimestampsGiveMidExposureOnTheMissionClock) {
   // Over the camera's frame ids (a frame lost under load still took its 50 ms).
   const Kept& a = rig.kept[TimestampMapper::kStartFrames + 1];
   const Kept& b = rig.kept.back();
-  const double period_ms = static_cast<double>(b.sample - a.sample) / 1e6 /
-                           static_cast<double>(b.meta.device_frame_id - a.meta.device_frame_id);
-  EXPECT_NEAR(period_ms, 50.0, 1.0 * kSlack);
+  const double frames = static_cast<double>(b.meta.device_frame_id - a.meta.device_frame_id);
+  const double period_ms = static_cast<double>(b.sample - a.sample) / 1e6 / frames;
+  const double device_period_ms =
+      static_cast<double>(b.meta.device_timestamp_ns - a.meta.device_timestamp_ns) / 1e6 / frames;
+  // The stamps carry the camera clock's period: they differ from it only by
+  // the offset's lowerings, each at most worst_step_ms.
+  EXPECT_LE(std::fabs(period_ms - device_period_ms) * frames, steps_down * worst_step_ms + 1e-6);
+  // And that is the 50 ms it was set to. A starved fake camera makes its
+  // frames late, never early (a fresh-clone CI run beside other tests saw
+  // 56.67 ms), so only the lower side is tight.
+  EXPECT_GE(period_ms, 50.0 - 1.0 * kSlack);
+  EXPECT_LE(period_ms, 50.0 * 1.25 * kSlack);
   const CameraHealth h = rig.driver->health();
   EXPECT_EQ(h.fallback_stamps, 0u);
   std::printf("[ info ] stamps vs arrival model: worst %.3f ms; offset lowered %d times (largest %.3f ms); mean "
