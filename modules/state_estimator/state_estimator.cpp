@@ -43,6 +43,8 @@ Status StateEstimator::configure(runtime::ModuleContext& ctx) {
   use_altimeter_ = cfg->get_bool("use_altimeter");
   gps_period_s_ = cfg->get_double("gps_period_s");
   gps_max_age_s_ = cfg->get_double("gps_max_age_s");
+  gps_max_age_unmoved_s_ = std::min(gps_max_age_s_, cfg->get_double("gps_max_age_unmoved_s"));
+  gps_velocity_sigma_m_s_ = cfg->get_double("gps_velocity_sigma_m_s");
   origin_lat_rad_ = cfg->get_double("origin_latitude_deg") * kDegToRad;
   origin_lon_rad_ = cfg->get_double("origin_longitude_deg") * kDegToRad;
   origin_alt_m_ = cfg->get_double("origin_altitude_m");
@@ -158,6 +160,9 @@ void StateEstimator::on_gps(const msg::GpsFix& m) {
   } else {
     f.cov = Eigen::Matrix3d::Identity() * gps_sigma_m_ * gps_sigma_m_;
   }
+  const auto& v = m.velocity_enu_m_s();
+  f.has_velocity = std::isfinite(v[0]) && std::isfinite(v[1]) && std::isfinite(v[2]);
+  f.v_world = f.has_velocity ? Eigen::Vector3d(v[0], v[1], v[2]) : Eigen::Vector3d::Zero();
   fixes_[(fix_head_ + fix_count_) % kFixRing] = f;
   if (fix_count_ < kFixRing) {
     ++fix_count_;
@@ -262,26 +267,42 @@ void StateEstimator::fill_vo(const msg::VisualOdometry& m, se::NodeInput& in) {
 void StateEstimator::attach_gps(std::int64_t t_ns, se::NodeInput& in) {
   in.gps.active = false;
   if (!use_gps_) return;
-  // The newest unused fix at or before the node, not too old.
-  const Fix* best = nullptr;
+  // The newest unused fix at or before the node, not too old (a fix that
+  // can be moved to the node's time may be older).
+  Fix* best = nullptr;
   for (std::size_t i = 0; i < fix_count_; ++i) {
-    const Fix& f = fixes_[(fix_head_ + i) % kFixRing];
-    if (f.t_ns > t_ns || f.t_ns <= last_fix_used_ns_) continue;
-    if (seconds(t_ns - f.t_ns) > gps_max_age_s_) continue;
+    Fix& f = fixes_[(fix_head_ + i) % kFixRing];
+    if (f.t_ns > t_ns || f.t_ns <= last_fix_used_ns_ || f.consumed) continue;
+    if (seconds(t_ns - f.t_ns) > (f.has_velocity ? gps_max_age_s_ : gps_max_age_unmoved_s_)) {
+      f.consumed = true;
+      ++counters_.gps_too_old;
+      continue;
+    }
     if (best == nullptr || f.t_ns > best->t_ns) best = &f;
   }
   if (best == nullptr) return;
   if (gps_period_s_ > 0.0 && last_fix_used_ns_ >= 0 && seconds(best->t_ns - last_fix_used_ns_) < gps_period_s_) return;
-  if (!se::sqrt_information_from_covariance<3>(best->cov, in.gps.sqrt_information)) {
+  best->consumed = true;
+  last_fix_used_ns_ = best->t_ns;
+  // At the node's time: a fix that waited age_s for the node is moved along
+  // its velocity, whose error grows the covariance (one sigma per axis).
+  const double age_s = seconds(t_ns - best->t_ns);
+  Eigen::Vector3d p_world = best->p_world;
+  Eigen::Matrix3d cov = best->cov;
+  if (best->has_velocity && age_s > 0.0) {
+    p_world += best->v_world * age_s;
+    const double sigma_m = gps_velocity_sigma_m_s_ * age_s;
+    cov += Eigen::Matrix3d::Identity() * (sigma_m * sigma_m);
+    ++counters_.gps_moved;
+  }
+  if (!se::sqrt_information_from_covariance<3>(cov, in.gps.sqrt_information)) {
     ++counters_.gps_bad;
     fault(runtime::Severity::kWarning, kFaultBadInput, "gps covariance not positive definite: dropped");
-    last_fix_used_ns_ = best->t_ns;
     return;
   }
-  in.gps.antenna_position_world_m = best->p_world;
+  in.gps.antenna_position_world_m = p_world;
   in.gps.lever_arm_body_m = gps_lever_m_;
   in.gps.active = true;
-  last_fix_used_ns_ = best->t_ns;
 }
 
 void StateEstimator::attach_altimeter(std::int64_t t_ns, se::NodeInput& in) {

@@ -25,7 +25,12 @@
 //                                  ENU about origin_{latitude,longitude,altitude} (local
 //                                  equirectangular: < 1 mm error within 3 km), attached to
 //                                  the first node at or after it (at most gps_max_age_s
-//                                  later); at most one fix per gps_period_s is used (0: all;
+//                                  later), moved to the node's time along the fix's velocity
+//                                  (its covariance grown by (gps_velocity_sigma_m_s * age)^2);
+//                                  a fix without a velocity is used unmoved, and only up to
+//                                  gps_max_age_unmoved_s. Nodes come at the VO rate, so at
+//                                  2 Hz a fix waits up to 0.5 s plus its latency for one.
+//                                  At most one fix per gps_period_s is used (0: all;
 //                                  5: the paper's 0.2 Hz variant).
 //   rt/sensors/altimeter           Altimeter: the newest echo within altimeter_max_age_s of
 //                                  the node, over the water surface at water_level_z_m.
@@ -81,7 +86,7 @@ class StateEstimator final : public runtime::Module {
   static constexpr std::uint16_t kFaultVoRejected = 706;
   static constexpr std::uint16_t kFaultGpsRelocked = 707;
 
-  static constexpr std::array<config::ParamSpec, 29> kParams{{
+  static constexpr std::array<config::ParamSpec, 31> kParams{{
       {.key = "vo_loss", .type = config::ParamType::kEnum, .unit = "", .default_value = "cauchy",
        .choices = "none|huber|cauchy", .description = "robust loss of the VO edges"},
       {.key = "vo_loss_scale", .type = config::ParamType::kDouble, .unit = "sigma", .default_value = "3", .min = 0.1,
@@ -100,8 +105,12 @@ class StateEstimator final : public runtime::Module {
        .description = "altimeter echoes"},
       {.key = "gps_period_s", .type = config::ParamType::kDouble, .unit = "s", .default_value = "0", .min = 0,
        .max = 3600, .description = "use at most one fix per period (0: every fix)"},
-      {.key = "gps_max_age_s", .type = config::ParamType::kDouble, .unit = "s", .default_value = "0.2", .min = 0,
+      {.key = "gps_max_age_s", .type = config::ParamType::kDouble, .unit = "s", .default_value = "1", .min = 0,
        .max = 10, .description = "a fix older than this at the next node is not used"},
+      {.key = "gps_max_age_unmoved_s", .type = config::ParamType::kDouble, .unit = "s", .default_value = "0.2",
+       .min = 0, .max = 10, .description = "the same for a fix without a velocity (it cannot be moved to the node)"},
+      {.key = "gps_velocity_sigma_m_s", .type = config::ParamType::kDouble, .unit = "m/s", .default_value = "0.2",
+       .min = 0, .max = 100, .description = "error of the fix's velocity per axis, 1 sigma (moving it to the node)"},
       {.key = "origin_latitude_deg", .type = config::ParamType::kDouble, .unit = "deg", .default_value = "40.4433",
        .min = -89, .max = 89, .description = "world ENU origin (the map's; the simulator's anchor)"},
       {.key = "origin_longitude_deg", .type = config::ParamType::kDouble, .unit = "deg", .default_value = "-79.9436",
@@ -146,6 +155,8 @@ class StateEstimator final : public runtime::Module {
     std::uint64_t nodes = 0, vo_ok = 0, vo_failed = 0, vo_bridged = 0, vo_dropped = 0, vo_downweighted = 0;
     std::uint64_t imu = 0, imu_bad = 0, imu_out_of_order = 0, imu_gaps = 0, gyro_edges = 0, inclinometer = 0;
     std::uint64_t gps = 0, gps_bad = 0, gps_used = 0, gps_gated = 0, gps_downweighted = 0, gps_relocked = 0;
+    std::uint64_t gps_moved = 0;     // fixes moved to their node's time along their velocity
+    std::uint64_t gps_too_old = 0;   // fixes never attached: no node came within the max age
     std::uint64_t altimeter = 0, altimeter_bad = 0, altimeter_used = 0;
     std::uint64_t solver_failures = 0, poses = 0, highrate = 0;
   };
@@ -170,6 +181,9 @@ class StateEstimator final : public runtime::Module {
     std::int64_t t_ns = 0;
     Eigen::Vector3d p_world = Eigen::Vector3d::Zero();
     Eigen::Matrix3d cov = Eigen::Matrix3d::Identity();
+    Eigen::Vector3d v_world = Eigen::Vector3d::Zero();  // [m/s] ENU
+    bool has_velocity = false;
+    bool consumed = false;  // used, or counted as too old
   };
   static constexpr std::size_t kFixRing = 16;
 
@@ -198,6 +212,7 @@ class StateEstimator final : public runtime::Module {
 
   bool use_imu_ = true, use_gps_ = true, use_altimeter_ = true;
   double gps_period_s_ = 0, gps_max_age_s_ = 0, gps_sigma_m_ = 0, water_level_z_m_ = 0, altimeter_sigma_m_ = 0;
+  double gps_max_age_unmoved_s_ = 0, gps_velocity_sigma_m_s_ = 0;
   double altimeter_max_age_s_ = 0, inclinometer_sigma_rad_ = 0, accel_tolerance_m_s2_ = 0, max_imu_gap_s_ = 0;
   double origin_lat_rad_ = 0, origin_lon_rad_ = 0, origin_alt_m_ = 0;
   Eigen::Vector3d gps_lever_m_ = Eigen::Vector3d::Zero();

@@ -4,8 +4,9 @@
 // camera rate and the propagated pose at the IMU rate, and every bad input
 // (NaN, out of order, VO failure, a 50 m GPS jump, an IMU gap) becomes a
 // health event while the state stays finite and right; a GPS offset that
-// lasts re-anchors the window (a gate lock-out) and is reported. No allocation per
-// message after configure.
+// lasts re-anchors the window (a gate lock-out) and is reported; fixes that
+// wait for a node at 2 Hz are moved to it along their velocity. No allocation
+// per message after configure.
 #include "modules/state_estimator/state_estimator.hpp"
 
 #include <gtest/gtest.h>
@@ -97,6 +98,15 @@ class StateEstimatorModule : public ::testing::Test {
   }
   void gps(TimeNs t, const Eigen::Vector3d& offset = Eigen::Vector3d::Zero()) {
     const Eigen::Vector3d e = truth(t).t_m + offset;
+    // The receiver's velocity (a forward difference over 1 ms: TimeNs is
+    // unsigned, truth() takes no time before kT0), or NaN.
+    const TimeNs h_ns = 1'000'000;
+    const Eigen::Vector3d v = (truth(t + h_ns).t_m - truth(t).t_m) / (1e-9 * static_cast<double>(h_ns));
+    if (gps_velocity_) {
+      gps_.velocity_enu_m_s({static_cast<float>(v.x()), static_cast<float>(v.y()), static_cast<float>(v.z())});
+    } else {
+      gps_.velocity_enu_m_s({NAN, NAN, NAN});
+    }
     gps_.timestamp_sample(static_cast<std::uint64_t>(t));
     gps_.fix_type(msg::GPS_FIX_3D);
     gps_.latitude_deg(kLat0Deg + e.y() / kEarthRadiusM / kDeg);
@@ -117,16 +127,16 @@ class StateEstimatorModule : public ::testing::Test {
   // order, VO delivered with its latency). hook(t_vo) may replace a VO.
   template <typename Hook>
   void fly(TimeNs from, TimeNs to, Hook&& hook) {
-    TimeNs next_vo = from + kVoPeriodNs;
+    TimeNs next_vo = from + vo_period_ns_;
     for (TimeNs t = from; t <= to; t += kImuPeriodNs) {
-      if ((t - kT0) % kGpsPeriodNs == 0) gps(t, jumped(t) ? jump_ : Eigen::Vector3d::Zero());
+      if ((t - kT0 - gps_phase_ns_) % kGpsPeriodNs == 0) gps(t, jumped(t) ? jump_ : Eigen::Vector3d::Zero());
       if ((t - kT0) % kAltPeriodNs == 0) altimeter(t);
       imu(t);
       // The VO of a pair arrives kLatencyNs after it.
       while (next_vo + kLatencyNs <= t) {
         if (!hook(next_vo)) vo(last_vo_, next_vo);
         last_vo_ = next_vo;
-        next_vo += kVoPeriodNs;
+        next_vo += vo_period_ns_;
       }
     }
   }
@@ -154,6 +164,9 @@ class StateEstimatorModule : public ::testing::Test {
   msg::GpsFix gps_;
   msg::Altimeter alt_;
   TimeNs last_vo_ = kT0;
+  TimeNs vo_period_ns_ = kVoPeriodNs;  // one node per VO message
+  TimeNs gps_phase_ns_ = 0;            // fixes at kT0 + this + k * kGpsPeriodNs
+  bool gps_velocity_ = true;           // the fixes carry the receiver's velocity
   TimeNs jump_at_ = -1;     // the fix at this time is moved by jump_
   TimeNs jump_until_ = 0;   // and every fix up to this time, when later
   Eigen::Vector3d jump_ = Eigen::Vector3d::Zero();
@@ -263,6 +276,53 @@ TEST_F(StateEstimatorModule, ALastingGpsOffsetReAnchorsTheWindowAndIsReported) {
   EXPECT_EQ(module_->counters().gps_relocked, 0u);
   EXPECT_EQ(module_->counters().gps_gated, 20u);
   EXPECT_LT(position_error(), 1.0);
+}
+
+// Nodes at 2 Hz (the VO at the rate the river2km recording used) and the
+// fixes 0.2 s after each node: every fix waits 0.3 s for the next node. It is
+// moved there along its velocity (0.9 m at 3 m/s). Without a velocity it
+// cannot be moved and is too old for the unmoved limit (0.2 s); with that
+// limit raised it is used where it was taken, 0.9 m behind. With the old
+// limit of 0.2 s for every fix, none was used: on river2km at 2 Hz the window
+// ran on the IMU and the altimeter alone (docs/benchmarks.md).
+TEST_F(StateEstimatorModule, AFixBetweenSlowNodesIsMovedToTheNodeAlongItsVelocity) {
+  const TimeNs to = kT0 + 20 * kNsPerSecond;
+  const auto run = [&](const std::string& yaml, bool velocity) {
+    configure(yaml);
+    last_vo_ = kT0;
+    vo_period_ns_ = 500'000'000;
+    gps_phase_ns_ = 200'000'000;
+    gps_velocity_ = velocity;
+    fly(kT0, to);
+    return module_->counters();
+  };
+  const StateEstimator::Counters moved = run("", true);
+  const double moved_error_m = position_error();
+  EXPECT_GE(moved.nodes, 39u);
+  EXPECT_GE(moved.gps_used, 38u);
+  EXPECT_EQ(moved.gps_moved, moved.gps_used + moved.gps_gated);
+  EXPECT_EQ(moved.gps_too_old, 0u);
+  EXPECT_LT(moved_error_m, 0.3);
+
+  const StateEstimator::Counters no_velocity = run("", false);
+  EXPECT_EQ(no_velocity.gps_used, 0u);
+  EXPECT_EQ(no_velocity.gps_moved, 0u);
+  EXPECT_GE(no_velocity.gps_too_old, 38u);
+
+  const StateEstimator::Counters unmoved = run("state_estimator:\n  gps_max_age_unmoved_s: 1\n", false);
+  const double unmoved_error_m = position_error();
+  EXPECT_GE(unmoved.gps_used, 38u);
+  EXPECT_EQ(unmoved.gps_moved, 0u);
+  EXPECT_GT(unmoved_error_m, 2.0 * moved_error_m);
+
+  const StateEstimator::Counters old_rule = run("state_estimator:\n  gps_max_age_s: 0.2\n", true);
+  EXPECT_EQ(old_rule.gps_used, 0u);
+  EXPECT_GE(old_rule.gps_too_old, 38u);
+  std::printf("fixes 0.3 s before their node: moved %llu, error %.3f m; unmoved %llu, error %.3f m; "
+              "0.2 s age limit: %llu used, %llu too old\n",
+              static_cast<unsigned long long>(moved.gps_moved), moved_error_m,
+              static_cast<unsigned long long>(unmoved.gps_used), unmoved_error_m,
+              static_cast<unsigned long long>(old_rule.gps_used), static_cast<unsigned long long>(old_rule.gps_too_old));
 }
 
 TEST_F(StateEstimatorModule, NanAndOutOfOrderInputsAreDroppedWithAHealthEvent) {
