@@ -129,7 +129,9 @@ class StateEstimatorModule : public ::testing::Test {
   void fly(TimeNs from, TimeNs to, Hook&& hook) {
     TimeNs next_vo = from + vo_period_ns_;
     for (TimeNs t = from; t <= to; t += kImuPeriodNs) {
-      if ((t - kT0 - gps_phase_ns_) % kGpsPeriodNs == 0) gps(t, jumped(t) ? jump_ : Eigen::Vector3d::Zero());
+      if (t >= kT0 + gps_phase_ns_ && (t - kT0 - gps_phase_ns_) % kGpsPeriodNs == 0) {
+        gps(t, jumped(t) ? jump_ : Eigen::Vector3d::Zero());
+      }
       if ((t - kT0) % kAltPeriodNs == 0) altimeter(t);
       imu(t);
       // The VO of a pair arrives kLatencyNs after it.
