@@ -9,7 +9,9 @@ if(RIVERMAP_BUILD_TESTS)
   rivermap_test(river_segmentation_test SOURCES test/segmenter_test.cpp test/river_segmentation_test.cpp
                 DEPS rivermap_river_segmentation)
   # End to end against the simulator (a few seconds of the smoke mission, rendered once).
+  # (imgcodecs: its RIVERSEG_DUMP tuning aid writes PNGs.)
+  find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
   rivermap_test(river_segmentation_sim_test SOURCES test/sim_segmentation_test.cpp
-                DEPS rivermap_river_segmentation rivermap_sim rivermap_record PROPERTIES TIMEOUT 300 HEAVY)
+                DEPS rivermap_river_segmentation rivermap_sim rivermap_record ${OpenCV_LIBS} PROPERTIES TIMEOUT 300 HEAVY)
 endif()
-rivermap_benchmark(bench_river_segmentation SOURCES test/bench_segmentation.cpp DEPS rivermap_river_segmentation)
+rivermap_benchmark(bench_river_segmentation SOURCES test/bench_segmentation.cpp DEPS rivermap_river_segmentation rivermap_sim)

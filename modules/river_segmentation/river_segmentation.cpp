@@ -33,7 +33,9 @@ Status RiverSegmentation::configure(runtime::ModuleContext& ctx) {
   sp_.gmm_components = static_cast<int>(cfg->get_int("gmm_components"));
   sp_.gmm_iterations = static_cast<int>(cfg->get_int("gmm_iterations"));
   sp_.gmm_var_floor = cfg->get_double("gmm_var_floor");
+  sp_.gmm_positives = cfg->get_string("positives") == "gmm";
   sp_.river_confidence = cfg->get_double("river_confidence");
+  sp_.min_reflection_examples = static_cast<int>(cfg->get_int("min_reflection_examples"));
   sp_.svm_c = cfg->get_double("svm_c");
   sp_.svm_epochs = static_cast<int>(cfg->get_int("svm_epochs"));
   sp_.svm_prob_scale = cfg->get_double("svm_prob_scale");
@@ -44,11 +46,25 @@ Status RiverSegmentation::configure(runtime::ModuleContext& ctx) {
   sp_.reflection_min_depth_m = cfg->get_double("reflection_min_depth_m");
   sp_.reflection_max_depth_m = cfg->get_double("reflection_max_depth_m");
   sp_.reflection_band_px = static_cast<int>(cfg->get_int("reflection_band_px"));
+  sp_.dense_reflections = cfg->get_bool("dense_reflections");
+  sp_.dense_ncc_threshold = cfg->get_double("dense_ncc_threshold");
+  sp_.dense_min_depth_m = cfg->get_double("dense_min_depth_m");
+  sp_.dense_max_steps = static_cast<int>(cfg->get_int("dense_max_steps"));
+  sp_.dense_min_std_dn = cfg->get_double("dense_min_std_dn");
+  sp_.dense_flat_chroma_dn = cfg->get_double("dense_flat_chroma_dn");
+  sp_.dense_flat_min_ratio = cfg->get_double("dense_flat_min_ratio");
+  sp_.dense_flat_max_ratio = cfg->get_double("dense_flat_max_ratio");
+  sp_.dense_ncc_chroma_dn = cfg->get_double("dense_ncc_chroma_dn");
+  sp_.reflection_floor = cfg->get_double("reflection_floor");
   sp_.adaptive = cfg->get_bool("adaptive");
   sp_.lambda = cfg->get_double("lambda");
   sp_.reservoir_capacity = static_cast<int>(cfg->get_int("reservoir_capacity"));
   sp_.reservoir_per_frame = static_cast<int>(cfg->get_int("reservoir_per_frame"));
   sp_.novelty_threshold = cfg->get_double("novelty_threshold");
+  if (!sp_.gmm_positives && !sp_.reflections && !sp_.dense_reflections) {
+    return Status(ErrorCode::kConfig,
+                  "river_segmentation.positives: 'reflections' needs reflections or dense_reflections enabled");
+  }
   if (sp_.reflection_min_depth_m >= sp_.reflection_max_depth_m) {
     return Status(ErrorCode::kConfig, "river_segmentation.reflection_min_depth_m must be below reflection_max_depth_m");
   }
@@ -316,7 +332,7 @@ void RiverSegmentation::on_image(const msg::StereoImage& m) {
       const int i = ux0_[static_cast<std::size_t>(u)];
       const float fx = uwx_[static_cast<std::size_t>(u)];
       const float p = (r0[i] + (r0[i + 1] - r0[i]) * fx) * (1 - fy) + (r1[i] + (r1[i + 1] - r1[i]) * fx) * fy;
-      px = static_cast<std::uint8_t>(std::lround(std::clamp(p, 0.0f, 1.0f) * kProbScale));
+      px = static_cast<std::uint8_t>(std::clamp(p, 0.0f, 1.0f) * kProbScale + 0.5f);  // rounded (>= 0)
     }
   }
   publish();

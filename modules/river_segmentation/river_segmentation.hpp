@@ -31,11 +31,23 @@
 //      parameterised by the unknown depth; searched +- reflection_band_px with NCC of
 //      the vertically flipped patch; matches make the patch under the reflection a
 //      river example.
+//   5b. Dense reflections (`dense_reflections`, beyond the paper): every below-horizon
+//      patch, flipped, is matched along the segment where the scene it would mirror
+//      lies (mirror_source_segment, object depth dense_min_depth_m..infinity): by NCC
+//      (> dense_ncc_threshold, chroma within dense_ncc_chroma_dn compared at the
+//      source's lightness) or, where either window is flat (the sky), by colour
+//      (dense_flat_*). A match is a river example, never a novelty negative, and its
+//      P(river) is at least reflection_floor. On the simulator the water that mirrors
+//      the sky is otherwise called sky, and the GMM calls wide banks confident river.
 //   6. IV-B (`adaptive`): P_old = GMM over a reservoir of earlier frames' river patches
 //      (age k kept with probability lambda^k); eta = log P_cur / P_old; below-horizon
 //      patches with eta > novelty_threshold are non-river examples.
-//   7. Linear SVM (dual coordinate descent) on the examples; every patch scored,
-//      P = sigmoid(svm_prob_scale * score); bilinear over patch centres to full resolution.
+//   7. Linear SVM (dual coordinate descent) on the examples: river = the reflection
+//      matches (`positives: reflections`; a frame with fewer than
+//      min_reflection_examples takes the GMM-confident patches) or, the paper's rule,
+//      the GMM-confident patches and the matches (`positives: gmm`); non-river = the
+//      above-horizon and the novel patches. Every patch scored, P = sigmoid(svm_prob_scale
+//      * score); bilinear over patch centres to full resolution.
 //
 // Faults (report_fault; the output named is published, never NaN):
 //   kFaultNoCalibration  error    no camera info, or it does not match the image: all 255
@@ -50,7 +62,8 @@
 //
 // Memory budget: 40 MiB, counted in configure: the image subscription ring (one
 // StereoImage reserved to its bounds, 4.7 MB), the full-resolution BGR image
-// (2.4 MB), the working planes (Lab, grey, gradients, LBP, Harris: ~9 MB at 640x480),
+// (2.4 MB), the working planes (Lab, grey, gradients, LBP, Harris: ~9 MB at 640x480;
+// the Lab integral image of the dense reflections 3.7 MB),
 // patch descriptors, GMM/SVM buffers, the reservoir, the output message (0.8 MB).
 // After configure nothing allocates (tests: test::AllocationScope); OpenCV writes
 // only into headers over these buffers (the pointer is checked after each call),
@@ -83,7 +96,7 @@ class RiverSegmentation final : public runtime::Module {
   static constexpr std::size_t kPoseRing = 128;     // 0.64 s of 200 Hz poses
   static constexpr int kMaxImageSide_px = 2048;
 
-  static constexpr std::array<config::ParamSpec, 29> kParams{{
+  static constexpr std::array<config::ParamSpec, 41> kParams{{
       {.key = "pose_source", .type = config::ParamType::kEnum, .unit = "", .default_value = "ground_truth",
        .choices = "ground_truth|estimate", .description = "ground_truth = rt/gt/pose, estimate = rt/estimation/pose"},
       {.key = "pose_max_gap_s", .type = config::ParamType::kDouble, .unit = "s", .default_value = "0.1", .min = 0.001,
@@ -104,6 +117,11 @@ class RiverSegmentation final : public runtime::Module {
        .max = 100, .description = "EM iterations"},
       {.key = "gmm_var_floor", .type = config::ParamType::kDouble, .unit = "1", .default_value = "0.01", .min = 1e-6,
        .max = 10, .description = "lowest variance of a descriptor dimension (descriptors are ~unit scale)"},
+      {.key = "positives", .type = config::ParamType::kEnum, .unit = "", .default_value = "reflections",
+       .choices = "gmm|reflections", .description = "river examples: gmm = the paper's GMM-confident patches and the "
+       "reflection matches, reflections = the matches alone"},
+      {.key = "min_reflection_examples", .type = config::ParamType::kInt, .unit = "1", .default_value = "20",
+       .min = 0, .max = 100000, .description = "positives = reflections: a frame with fewer matches uses the GMM examples"},
       {.key = "river_confidence", .type = config::ParamType::kDouble, .unit = "1", .default_value = "0.9", .min = 0.5,
        .max = 1, .description = "GMM P(river) above which a below-horizon patch is a river example"},
       {.key = "svm_c", .type = config::ParamType::kDouble, .unit = "1", .default_value = "0.001", .min = 1e-4,
@@ -126,6 +144,26 @@ class RiverSegmentation final : public runtime::Module {
        .min = 1, .max = 100000, .description = "farthest depth of a corner searched"},
       {.key = "reflection_band_px", .type = config::ParamType::kInt, .unit = "px", .default_value = "2", .min = 0,
        .max = 16, .description = "searched either side of the reflection curve (working px)"},
+      {.key = "dense_reflections", .type = config::ParamType::kBool, .unit = "", .default_value = "true",
+       .description = "every below-horizon patch matched against its mirror source (beyond the paper's corners)"},
+      {.key = "dense_ncc_threshold", .type = config::ParamType::kDouble, .unit = "1", .default_value = "0.6",
+       .min = 0, .max = 1, .description = "NCC of a flipped patch with its mirror source for a dense match"},
+      {.key = "dense_min_depth_m", .type = config::ParamType::kDouble, .unit = "m", .default_value = "5",
+       .min = 0.1, .max = 1000, .description = "nearest mirrored object searched, from the water point"},
+      {.key = "dense_max_steps", .type = config::ParamType::kInt, .unit = "1", .default_value = "96", .min = 1,
+       .max = 4096, .description = "samples along a patch's mirror-source segment"},
+      {.key = "dense_min_std_dn", .type = config::ParamType::kDouble, .unit = "DN", .default_value = "4", .min = 0,
+       .max = 128, .description = "grey std below which a patch is flat and matches by colour, not NCC"},
+      {.key = "dense_flat_chroma_dn", .type = config::ParamType::kDouble, .unit = "DN", .default_value = "10",
+       .min = 0, .max = 255, .description = "Lab chroma distance of a flat patch to its mirror source"},
+      {.key = "dense_flat_min_ratio", .type = config::ParamType::kDouble, .unit = "1", .default_value = "0.55",
+       .min = 0, .max = 10, .description = "lowest lightness of a flat match relative to its source"},
+      {.key = "dense_flat_max_ratio", .type = config::ParamType::kDouble, .unit = "1", .default_value = "1.1",
+       .min = 0, .max = 10, .description = "highest lightness of a flat match relative to its source"},
+      {.key = "dense_ncc_chroma_dn", .type = config::ParamType::kDouble, .unit = "DN", .default_value = "8",
+       .min = 0, .max = 255, .description = "Lab chroma distance of an NCC match to its source (255: unchecked)"},
+      {.key = "reflection_floor", .type = config::ParamType::kDouble, .unit = "1", .default_value = "0.8", .min = 0,
+       .max = 1, .description = "P(river) of a reflection-matched patch is at least this (0: matches only train)"},
       {.key = "adaptive", .type = config::ParamType::kBool, .unit = "", .default_value = "true",
        .description = "IV-B: novelty against earlier frames' river appearance"},
       {.key = "lambda", .type = config::ParamType::kDouble, .unit = "1", .default_value = "0.8", .min = 0.01,

@@ -19,9 +19,31 @@ constexpr float kGradientScale = 1.0f / 16.0f;    // mean |central difference| [
 constexpr float kLbpScale = 4.0f;                 // histogram fractions
 constexpr int kLbpBins = 10;                      // riu2, 8 neighbours: 0..8 uniform + 1 non-uniform
 constexpr int kHarrisHalf = 2;                    // 5x5 structure-tensor window
-constexpr double kMinNccVariance = 1.0;           // [DN^2 * n^2] flat windows do not match
+constexpr double kMinNccVariance = 1.0;           // [DN^2] flatter corner-search windows do not match
 constexpr int kMinGmmSamples = 8;                 // fewer patches: no model on that side
 constexpr int kSamplesPerComponent = 10;
+// OpenCV's 8-bit Lab: L = L* 255 / 100, a = a* + 128, b = b* + 128.
+constexpr double kLabLightnessPerDn = 100.0 / 255.0;
+constexpr double kLabLightnessOffset = 16.0;  // L* + 16 = 116 f(Y)
+constexpr double kLabChromaZeroDn = 128.0;
+
+// Rotation-invariant uniform LBP bin of each 8-bit pattern: the number of set
+// bits when the circular pattern has at most 2 transitions, else kLbpBins - 1
+// (a table: the per-pixel popcounts were a library call on the x86-64 baseline).
+constexpr std::array<std::uint8_t, 256> make_lbp_bins() {
+  std::array<std::uint8_t, 256> t{};
+  for (unsigned bits = 0; bits < 256; ++bits) {
+    const unsigned rot = ((bits >> 1) | (bits << 7)) & 0xFFu;
+    t[bits] = static_cast<std::uint8_t>(std::popcount(bits ^ rot) <= 2 ? std::popcount(bits) : kLbpBins - 1);
+  }
+  return t;
+}
+constexpr std::array<std::uint8_t, 256> kLbpBin = make_lbp_bins();
+
+// Nearest integer pixel of a coordinate >= -0.5; below that the result is
+// off by one, and every caller rejects it as outside the image anyway (std::lround
+// is a library call here, in the searches' inner loops).
+inline int nearest_px(double x) { return static_cast<int>(x + 0.5); }
 
 double log_sum_exp(const double* v, int n) {
   double m = -std::numeric_limits<double>::infinity();
@@ -297,6 +319,22 @@ bool reflection_segment(const WaterGeometry& g, double u_px, double v_px, double
   return reflection_pixel(g, u_px, v_px, min_depth_m, near_px) && reflection_pixel(g, u_px, v_px, max_depth_m, far_px);
 }
 
+bool mirror_source_segment(const WaterGeometry& g, double u_px, double v_px, double min_depth_m,
+                           Eigen::Vector2d& near_px, Eigen::Vector2d& far_px) {
+  const Eigen::Vector3d d = g.r_world_cam * (g.k.inverse() * Eigen::Vector3d(u_px, v_px, 1.0)).normalized();
+  if (d.z() >= 0.0 || g.height_m <= 0.0) return false;
+  // The water point W = C + t d (z = 0), the mirrored ray m from it; the
+  // object at distance D along m is C + t d + D m.
+  const double t = g.height_m / -d.z();
+  const Eigen::Vector3d m(d.x(), d.y(), -d.z());
+  const Eigen::Vector3d far_c = g.r_world_cam.transpose() * m;
+  const Eigen::Vector3d near_c = g.r_world_cam.transpose() * (t * d + min_depth_m * m);
+  if (far_c.z() <= 1e-6 || near_c.z() <= 1e-3) return false;
+  far_px = (g.k * (far_c / far_c.z())).head<2>();
+  near_px = (g.k * (near_c / near_c.z())).head<2>();
+  return true;
+}
+
 // ---------------------------------------------------------------- RiverSegmenter
 
 bool RiverSegmenter::configure(const SegmenterParams& p) {
@@ -321,6 +359,14 @@ bool RiverSegmenter::configure(const SegmenterParams& p) {
   prob_.assign(static_cast<std::size_t>(np_), 0.f);
   side_.assign(static_cast<std::size_t>(np_), 0);
   label_.assign(static_cast<std::size_t>(np_), 0);
+  mirror_ncc_.assign(static_cast<std::size_t>(np_), 0.f);
+  const std::size_t integral =
+      p.reflections || p.dense_reflections ? static_cast<std::size_t>((p.width_px + 1) * (p.height_px + 1)) : 0;
+  lab_sum_.assign(3 * integral, 0);
+  grey_sum_.assign(integral, 0);
+  grey_sq_sum_.assign(integral, 0);
+  const int template_side = 2 * std::max(p.ncc_half_px, p.patch_px / 2 - 1) + 1;
+  template_.assign(static_cast<std::size_t>(template_side * template_side), 0);
   feat_mean_.assign(static_cast<std::size_t>(dim_), 0.f), feat_std_.assign(static_cast<std::size_t>(dim_), 1.f);
   svm_mean_ = feat_mean_, svm_std_ = feat_std_;
   corner_cell_.assign(static_cast<std::size_t>(std::max(p.max_corners, 1)), 0);
@@ -360,10 +406,7 @@ void RiverSegmenter::compute_planes(const std::uint8_t* bgr) {
         const auto ge = [c](int v) { return v >= c ? 1u : 0u; };
         const unsigned bits = ge(g[i - w - 1]) | ge(g[i - w]) << 1 | ge(g[i - w + 1]) << 2 | ge(g[i + 1]) << 3 |
                               ge(g[i + w + 1]) << 4 | ge(g[i + w]) << 5 | ge(g[i + w - 1]) << 6 | ge(g[i - 1]) << 7;
-        const unsigned rot = ((bits >> 1) | (bits << 7)) & 0xFFu;
-        const int transitions = std::popcount(bits ^ rot);
-        lbp_[static_cast<std::size_t>(i)] =
-            static_cast<std::uint8_t>(transitions <= 2 ? std::popcount(bits) : kLbpBins - 1);
+        lbp_[static_cast<std::size_t>(i)] = kLbpBin[bits];
       }
     }
   }
@@ -430,21 +473,64 @@ void RiverSegmenter::describe(int x0, int y0, float* out) const {
   }
 }
 
-double RiverSegmenter::ncc_flipped(int cu, int cv, int ru, int rv) const {
-  const int w = p_.width_px, hw = p_.ncc_half_px;
-  double st = 0, stt = 0, sw = 0, sww = 0, stw = 0;
-  for (int dy = -hw; dy <= hw; ++dy) {
-    const std::uint8_t* trow = &grey_[static_cast<std::size_t>((cv - dy) * w + cu)];  // vertically mirrored
-    const std::uint8_t* wrow = &grey_[static_cast<std::size_t>((rv + dy) * w + ru)];
-    for (int dx = -hw; dx <= hw; ++dx) {
-      const double t = trow[dx], v = wrow[dx];
-      st += t, stt += t * t, sw += v, sww += v * v, stw += t * v;
+void RiverSegmenter::build_integrals() {
+  const int w = p_.width_px, h = p_.height_px;
+  const std::size_t row = static_cast<std::size_t>(w + 1);
+  for (int y = 0; y < h; ++y) {
+    std::int32_t acc[4] = {0, 0, 0, 0};
+    std::int64_t acc2 = 0;
+    for (int x = 0; x < w; ++x) {
+      const std::size_t i = static_cast<std::size_t>(y * w + x);
+      const std::size_t o = static_cast<std::size_t>(y + 1) * row + static_cast<std::size_t>(x + 1);
+      for (std::size_t c = 0; c < 3; ++c) {
+        acc[c] += lab_[3 * i + c];
+        lab_sum_[3 * o + c] = lab_sum_[3 * (o - row) + c] + acc[c];
+      }
+      const std::int32_t v = grey_[i];
+      acc[3] += v, acc2 += v * v;
+      grey_sum_[o] = grey_sum_[o - row] + acc[3];
+      grey_sq_sum_[o] = grey_sq_sum_[o - row] + acc2;
     }
   }
+}
+
+template <typename T>
+double RiverSegmenter::box_sum(const std::vector<T>& sum, int cu, int cv, int hw, std::size_t stride, std::size_t c) const {
+  const std::size_t row = static_cast<std::size_t>(p_.width_px + 1) * stride;
+  const std::size_t x0 = static_cast<std::size_t>(cu - hw) * stride + c, x1 = static_cast<std::size_t>(cu + hw + 1) * stride + c;
+  const std::size_t y0 = static_cast<std::size_t>(cv - hw) * row, y1 = static_cast<std::size_t>(cv + hw + 1) * row;
+  return static_cast<double>(sum[y1 + x1] - sum[y1 + x0] - sum[y0 + x1] + sum[y0 + x0]);
+}
+
+double RiverSegmenter::window_var(int cu, int cv, int hw) const {
   const double n = (2 * hw + 1) * (2 * hw + 1);
-  const double vt = n * stt - st * st, vw = n * sww - sw * sw;
-  if (vt < kMinNccVariance * n * n || vw < kMinNccVariance * n * n) return 0.0;
-  return (n * stw - st * sw) / std::sqrt(vt * vw);
+  const double m = box_sum(grey_sum_, cu, cv, hw, 1, 0) / n;
+  return box_sum(grey_sq_sum_, cu, cv, hw, 1, 0) / n - m * m;
+}
+
+void RiverSegmenter::window_lab(int cu, int cv, int hw, double* out) const {
+  const double n = (2 * hw + 1) * (2 * hw + 1);
+  for (std::size_t c = 0; c < 3; ++c) out[c] = box_sum(lab_sum_, cu, cv, hw, 3, c) / n;
+}
+
+double RiverSegmenter::flipped_template(int cu, int cv, int hw, std::uint8_t* out) const {
+  const int w = p_.width_px, side = 2 * hw + 1;
+  for (int j = -hw; j <= hw; ++j)
+    std::copy_n(&grey_[static_cast<std::size_t>((cv - j) * w + cu - hw)], side, out + static_cast<std::size_t>((j + hw) * side));
+  return box_sum(grey_sum_, cu, cv, hw, 1, 0) / (side * side);
+}
+
+double RiverSegmenter::correlate(const std::uint8_t* t, double t_mean, int cu, int cv, int hw) const {
+  const int w = p_.width_px, side = 2 * hw + 1;
+  // Integer products: exact, and the compiler may reorder (vectorize) them.
+  std::int32_t cross = 0;
+  for (int j = -hw; j <= hw; ++j) {
+    const std::uint8_t* row = &grey_[static_cast<std::size_t>((cv + j) * w + cu - hw)];
+    const std::uint8_t* tr = t + static_cast<std::size_t>((j + hw) * side);
+    for (int i = 0; i < side; ++i) cross += static_cast<std::int32_t>(tr[i]) * row[i];
+  }
+  // sum (t - mean_t) s = sum t s - n mean_t mean_s
+  return cross - t_mean * box_sum(grey_sum_, cu, cv, hw, 1, 0);
 }
 
 void RiverSegmenter::find_reflections(const Eigen::Vector3d& l, const WaterGeometry& g, SegmentStats& stats) {
@@ -484,8 +570,14 @@ void RiverSegmenter::find_reflections(const Eigen::Vector3d& l, const WaterGeome
   stats.corners = nc;
   const int band = p_.reflection_band_px;
   const int max_steps = 2 * (w + h);
+  const int hw = p_.ncc_half_px;
+  const double n = (2 * hw + 1) * (2 * hw + 1);
+  std::uint8_t* tmpl = template_.data();
   for (int c = 0; c < nc; ++c) {
     const int cu = corner_cell_[static_cast<std::size_t>(c)] % w, cv = corner_cell_[static_cast<std::size_t>(c)] / w;
+    const double var_c = window_var(cu, cv, hw);
+    if (var_c < kMinNccVariance) continue;  // flat windows do not match
+    const double mean_c = flipped_template(cu, cv, hw, tmpl);
     double best = p_.ncc_threshold;
     int bu = -1, bv = -1;
     // Unknown depth: the mirrored points form a 3D line, so the reflection lies
@@ -498,11 +590,13 @@ void RiverSegmenter::find_reflections(const Eigen::Vector3d& l, const WaterGeome
     for (int s = 0; s <= steps; ++s) {
       const Eigen::Vector2d q = steps > 0 ? a + ab * (static_cast<double>(s) / steps) : a;
       for (int o = -band; o <= band; ++o) {
-        const int ru = static_cast<int>(std::lround(q.x() + o * perp.x()));
-        const int rv = static_cast<int>(std::lround(q.y() + o * perp.y()));
+        const int ru = nearest_px(q.x() + o * perp.x());
+        const int rv = nearest_px(q.y() + o * perp.y());
         if (ru < margin || ru >= w - margin || rv < margin || rv >= h - margin) continue;
         if (l.dot(Eigen::Vector3d(ru, rv, 1.0)) >= 0.0) continue;  // must be below the horizon
-        const double score = ncc_flipped(cu, cv, ru, rv);
+        const double var_r = window_var(ru, rv, hw);
+        if (var_r < kMinNccVariance) continue;
+        const double score = correlate(tmpl, mean_c, ru, rv, hw) / (n * std::sqrt(var_c * var_r));
         if (score > best) best = score, bu = ru, bv = rv;
       }
     }
@@ -511,6 +605,69 @@ void RiverSegmenter::find_reflections(const Eigen::Vector3d& l, const WaterGeome
     if (side_[static_cast<std::size_t>(cell)] == 0) continue;
     label_[static_cast<std::size_t>(cell)] = 3;
     ++stats.reflections;
+  }
+}
+
+void RiverSegmenter::find_dense_reflections(const Eigen::Vector3d& l, const WaterGeometry& g, SegmentStats& stats) {
+  const int w = p_.width_px, h = p_.height_px, ps = p_.patch_px;
+  const int hw = ps / 2 - 1;  // the patch's own window, odd-sized about its centre
+  const double n = (2 * hw + 1) * (2 * hw + 1);
+  const double min_var = p_.dense_min_std_dn * p_.dense_min_std_dn;
+  // A reflection has about its source's chroma and at most about its
+  // lightness. Scaling a colour by k scales L* + 16, a* and b* alike (by k^1/3
+  // in CIE Lab's cube-root range), so the water's chroma is compared at the
+  // source's lightness: a dimmer mirror image of the same colour matches.
+  const auto consistent = [&](const double* water, const double* src, double chroma_dn, double min_ratio) {
+    const double lw = water[0] * kLabLightnessPerDn + kLabLightnessOffset;
+    const double ls = src[0] * kLabLightnessPerDn + kLabLightnessOffset;
+    const double k = ls / lw;
+    const double da = (water[1] - kLabChromaZeroDn) * k - (src[1] - kLabChromaZeroDn);
+    const double db = (water[2] - kLabChromaZeroDn) * k - (src[2] - kLabChromaZeroDn);
+    const double ratio = water[0] / std::max(src[0], 1.0);
+    return da * da + db * db < chroma_dn * chroma_dn && ratio >= min_ratio && ratio <= p_.dense_flat_max_ratio;
+  };
+  std::uint8_t* tmpl = template_.data();  // the water window, flipped
+  for (int c = 0; c < np_; ++c) {
+    mirror_ncc_[static_cast<std::size_t>(c)] = 0.0f;
+    if (side_[static_cast<std::size_t>(c)] != 1) continue;
+    const int ru = (c % nx_) * ps + ps / 2, rv = (c / nx_) * ps + ps / 2;
+    Eigen::Vector2d a, b;
+    if (!mirror_source_segment(g, ru, rv, p_.dense_min_depth_m, a, b)) continue;
+    double water[3];
+    window_lab(ru, rv, hw, water);
+    const double var_w = window_var(ru, rv, hw);
+    const bool water_flat = var_w < min_var;
+    const double mean_w = water_flat ? 0.0 : flipped_template(ru, rv, hw, tmpl);
+    // From the sky end (b) toward the near end (a): the source must lie wholly
+    // above the horizon and inside the image.
+    const Eigen::Vector2d ab = a - b;
+    const int steps = std::min(static_cast<int>(std::ceil(ab.norm())), p_.dense_max_steps);
+    double best = 0.0;
+    bool colour_match = false;
+    for (int s = 0; s <= steps; ++s) {
+      const Eigen::Vector2d q = steps > 0 ? b + ab * (static_cast<double>(s) / steps) : b;
+      const int cu = nearest_px(q.x()), cv = nearest_px(q.y());
+      if (cu < hw || cu >= w - hw || cv < hw || cv >= h - hw) continue;
+      if (l.dot(Eigen::Vector3d(cu, cv + hw, 1.0)) < 0.0) break;  // reached the horizon
+      const double var_s = window_var(cu, cv, hw);
+      double src[3];
+      window_lab(cu, cv, hw, src);
+      if (water_flat || var_s < min_var) {
+        if (consistent(water, src, p_.dense_flat_chroma_dn, p_.dense_flat_min_ratio)) {
+          colour_match = true;
+          break;
+        }
+        continue;
+      }
+      if (!consistent(water, src, p_.dense_ncc_chroma_dn, 0.0)) continue;
+      best = std::max(best, correlate(tmpl, mean_w, cu, cv, hw) / (n * std::sqrt(var_w * var_s)));
+    }
+    mirror_ncc_[static_cast<std::size_t>(c)] = static_cast<float>(colour_match ? 1.0 : best);
+    if (best > p_.dense_ncc_threshold || colour_match) {
+      if (label_[static_cast<std::size_t>(c)] == 4) --stats.novel;
+      label_[static_cast<std::size_t>(c)] = 3;
+      ++(colour_match ? stats.flat_reflections : stats.dense_reflections);
+    }
   }
 }
 
@@ -569,11 +726,27 @@ bool RiverSegmenter::segment(const std::uint8_t* bgr, const Eigen::Vector3d& l, 
     if (have_old && lb - old_.log_density(f) > p_.novelty_threshold) {
       label_[static_cast<std::size_t>(c)] = 4;
       ++stats.novel;
-    } else if (p_river > p_.river_confidence) {
+    } else if (p_.gmm_positives && p_river > p_.river_confidence) {
       label_[static_cast<std::size_t>(c)] = 1;
     }
   }
+  if ((p_.reflections || p_.dense_reflections) && na > 0 && nb > 0) build_integrals();
   if (p_.reflections && na > 0 && nb > 0) find_reflections(l, geometry, stats);
+  if (p_.dense_reflections && na > 0 && nb > 0) find_dense_reflections(l, geometry, stats);
+  if (!p_.gmm_positives) {
+    // Too few reflection matches for an SVM (a frame with no mirror image in
+    // it): this frame takes the paper's GMM-confident patches instead.
+    int matched = 0;
+    for (int c = 0; c < np_; ++c) matched += label_[static_cast<std::size_t>(c)] == 3 ? 1 : 0;
+    if (matched < p_.min_reflection_examples) {
+      stats.gmm_fallback = true;
+      for (int c = 0; c < np_; ++c) {
+        if (side_[static_cast<std::size_t>(c)] == 1 && label_[static_cast<std::size_t>(c)] == 0 &&
+            prob_[static_cast<std::size_t>(c)] > p_.river_confidence)
+          label_[static_cast<std::size_t>(c)] = 1;
+      }
+    }
+  }
 
   // Standardize over the frame's patches for the SVM.
   for (std::size_t d = 0; d < dim; ++d) {
@@ -614,6 +787,11 @@ bool RiverSegmenter::segment(const std::uint8_t* bgr, const Eigen::Vector3d& l, 
       const double s = std::clamp(svm_.score(z.data()) * p_.svm_prob_scale, -50.0, 50.0);
       prob_[static_cast<std::size_t>(c)] = static_cast<float>(1.0 / (1.0 + std::exp(-s)));
     }
+  }
+  if (p_.reflection_floor > 0.0) {
+    for (int c = 0; c < np_; ++c)
+      if (label_[static_cast<std::size_t>(c)] == 3)
+        prob_[static_cast<std::size_t>(c)] = std::max(prob_[static_cast<std::size_t>(c)], static_cast<float>(p_.reflection_floor));
   }
   // Adaptive memory: this frame's river patches join the reservoir, then every
   // stored patch ages one frame (present next frame with probability lambda).

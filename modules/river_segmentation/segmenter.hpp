@@ -120,6 +120,15 @@ bool reflection_pixel(const WaterGeometry& g, double u_px, double v_px, double d
 bool reflection_segment(const WaterGeometry& g, double u_px, double v_px, double min_depth_m, double max_depth_m,
                         Eigen::Vector2d& near_px, Eigen::Vector2d& far_px);
 
+// The inverse search: for a pixel (u, v) below the horizon (a point on the
+// water), the image segment on which the scene point it mirrors lies, for
+// object distances from the water point in [min_depth_m, infinity): far_px is
+// the vanishing point of the mirrored ray (depth infinity: the sky), near_px
+// the point at min_depth_m. False when the pixel is not below the horizon or
+// either end is behind the camera.
+bool mirror_source_segment(const WaterGeometry& g, double u_px, double v_px, double min_depth_m,
+                           Eigen::Vector2d& near_px, Eigen::Vector2d& far_px);
+
 struct SegmenterParams {
   int width_px = 640, height_px = 480;  // working resolution
   int patch_px = 16;
@@ -128,6 +137,11 @@ struct SegmenterParams {
   int gmm_components = 3;
   int gmm_iterations = 12;
   double gmm_var_floor = 0.01;
+  // Positive (river) examples: the paper's GMM-confident below-horizon
+  // patches plus the reflection matches, or the reflection matches alone
+  // (on the simulator the GMM calls most of a wide bank confident river).
+  bool gmm_positives = false;
+  int min_reflection_examples = 20;     // fewer matches in a frame: it uses the GMM examples
   double river_confidence = 0.9;        // P(river) from the GMMs for a positive example
   double svm_c = 0.001;
   int svm_epochs = 15;
@@ -140,6 +154,27 @@ struct SegmenterParams {
   double ncc_threshold = 0.8;
   double reflection_min_depth_m = 2.0, reflection_max_depth_m = 200.0;
   int reflection_band_px = 2;           // searched either side of the curve
+  // Dense reflections (beyond the paper's corners): every patch below the
+  // horizon is matched, vertically flipped, along the segment where the scene
+  // it would mirror lies (mirror_source_segment); a match makes it a river
+  // example and exempts it from the novelty negatives.
+  bool dense_reflections = true;
+  double dense_ncc_threshold = 0.6;
+  double dense_min_depth_m = 5.0;       // nearest mirrored object searched [m from the water point]
+  int dense_max_steps = 96;             // samples along the segment
+  double dense_min_std_dn = 4.0;        // [DN] flatter windows (sky, calm water) do not match by NCC
+  // Where the patch or its candidate source is flat (grey std below
+  // dense_min_std_dn: the sky, or a rippled mirror image of it) they match by
+  // colour instead: Lab chroma within dense_flat_chroma_dn of the source's
+  // and lightness dense_flat_min_ratio..dense_flat_max_ratio of it (water
+  // reflects a fraction of what it mirrors).
+  double dense_flat_chroma_dn = 10.0;
+  double dense_flat_min_ratio = 0.55, dense_flat_max_ratio = 1.1;
+  // An NCC match also needs its chroma within this of the source's and its
+  // lightness at most dense_flat_max_ratio of it.
+  double dense_ncc_chroma_dn = 8.0;
+  // A matched patch's P(river) is at least this (0: the match only trains).
+  double reflection_floor = 0.8;
   bool adaptive = true;
   double lambda = 0.8;
   int reservoir_capacity = 2048;
@@ -154,6 +189,9 @@ struct SegmentStats {
   int patches_above = 0, patches_below = 0;
   int positives = 0, negatives = 0;
   int corners = 0, reflections = 0, novel = 0;
+  int dense_reflections = 0;            // below-horizon patches matched to their mirror source (NCC)
+  int flat_reflections = 0;             // ... by colour (flat patches)
+  bool gmm_fallback = false;            // too few matches: GMM-confident patches were the examples
   int reservoir = 0;
   bool svm = false;  // false: fell back (no SVM this frame)
 };
@@ -178,6 +216,8 @@ class RiverSegmenter {
   // Per patch: 0 above, 1 below, 2 straddling the horizon (last frame).
   std::span<const std::uint8_t> patch_side() const { return side_; }
   std::span<const std::uint8_t> patch_label() const { return label_; }  // 0 none, 1 pos, 2 neg, 3 reflection, 4 novel
+  // Per patch: best NCC with its mirror source (dense reflections), 0 if none.
+  std::span<const float> patch_mirror_ncc() const { return mirror_ncc_; }
   const PatchReservoir& reservoir() const { return reservoir_; }
   std::span<const float> descriptors() const { return feat_; }
   // Descriptor of one patch at top-left (x0, y0) of the last frame's planes (tests).
@@ -186,7 +226,19 @@ class RiverSegmenter {
  private:
   void compute_planes(const std::uint8_t* bgr);
   void find_reflections(const Eigen::Vector3d& horizon, const WaterGeometry& g, SegmentStats& stats);
-  double ncc_flipped(int cu, int cv, int ru, int rv) const;
+  void find_dense_reflections(const Eigen::Vector3d& horizon, const WaterGeometry& g, SegmentStats& stats);
+  // The searches' window arithmetic over (2 hw + 1)^2 windows centred at
+  // (cu, cv): sums, variance [DN^2] and mean Lab from the integral images
+  // (build_integrals, once per frame), the vertically flipped grey window as
+  // a template (returns its mean), and the zero-mean cross sum of a template
+  // with a window (the NCC's numerator).
+  void build_integrals();
+  template <typename T>
+  double box_sum(const std::vector<T>& sum, int cu, int cv, int hw, std::size_t stride, std::size_t c) const;
+  double window_var(int cu, int cv, int hw) const;
+  void window_lab(int cu, int cv, int hw, double* out) const;
+  double flipped_template(int cu, int cv, int hw, std::uint8_t* out) const;
+  double correlate(const std::uint8_t* t, double t_mean, int cu, int cv, int hw) const;
 
   SegmenterParams p_;
   int dim_ = 0, nx_ = 0, ny_ = 0, np_ = 0;
@@ -199,6 +251,11 @@ class RiverSegmenter {
   std::vector<std::int8_t> train_y_;
   std::vector<float> prob_, feat_mean_, feat_std_;
   std::vector<std::uint8_t> side_, label_;
+  std::vector<float> mirror_ncc_;
+  // (w + 1) x (h + 1) integral images (reflection searches): lab_ (x 3), grey_, grey_^2.
+  std::vector<std::int32_t> lab_sum_, grey_sum_;
+  std::vector<std::int64_t> grey_sq_sum_;
+  std::vector<std::uint8_t> template_;  // one search template
   std::vector<int> corner_cell_;
   std::vector<float> corner_resp_;
   DiagGmm above_, below_, old_;

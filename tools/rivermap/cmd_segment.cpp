@@ -79,7 +79,8 @@ Ground truth:
                     beside it the baseline (river = everything below the
                     horizon), then the mean over the images with a mask; an
                     image without one is noted and left out of the mean.
-Other: --threshold P (default 0.5), --no-adaptive, --no-reflections (ablations).
+Other: --threshold P (default 0.5), --no-adaptive, --no-reflections (ablations;
+without reflections the river examples are the paper's GMM-confident patches).
 Exit 2 on a bad command line, 3 when a folder, an image, a mask or a CSV is
 missing or unreadable (the message names it) or no image is found, 1 when an
 output cannot be written.
@@ -407,6 +408,10 @@ int cmd_segment(const std::vector<std::string>& args) {
   SegmenterParams sp;  // the module's defaults
   sp.adaptive = o.adaptive;
   sp.reflections = o.reflections;
+  if (!o.reflections) {  // no match of either kind: the GMM gives the river examples
+    sp.dense_reflections = false;
+    sp.gmm_positives = true;
+  }
   RiverSegmenter seg;
   if (!seg.configure(sp)) return fail(kCmd, Status(ErrorCode::kInternal, "segmenter rejected its parameters"));
   const double dark_dn = module_default("dark_mean_dn"), saturated_dn = module_default("saturated_mean_dn");

@@ -1,11 +1,16 @@
 // One 640x480 working frame through the segmenter (descriptors, GMMs,
 // reflections, novelty, SVM), default parameters. Target: <= 50 ms on one core.
+// BM_SegmentFrame: a synthetic frame (no mirror image in it);
+// BM_SegmentSimulatorFrame: simulator views of the renderer's test river,
+// which the dense reflection search works hardest on.
 #include <benchmark/benchmark.h>
 
 #include <cmath>
+#include <opencv2/imgproc.hpp>
 #include <vector>
 
 #include "modules/river_segmentation/segmenter.hpp"
+#include "tools/sim/test/camera_render_fixture.hpp"
 
 namespace {
 
@@ -43,6 +48,47 @@ void BM_SegmentFrame(benchmark::State& state) {
   state.counters["corners"] = st.corners;
 }
 BENCHMARK(BM_SegmentFrame)->Unit(benchmark::kMillisecond);
+
+void BM_SegmentSimulatorFrame(benchmark::State& state) {
+  using namespace rivermap::sim;
+  constexpr int kW = 640, kH = 480;
+  constexpr double kStations_m[] = {40.0, 70.0, 95.0, 120.0, 150.0, 185.0};
+  constexpr int kStations = 6;
+  render_test::Fixture fx;
+  CameraRenderer r(fx.world, fx.rig.cam, camera_render_params(render_test::kSeed), 2);
+  const double scale = static_cast<double>(kW) / fx.rig.cam.width_px;
+  // Rendered, demosaicked and resized as the module does, before timing.
+  std::vector<std::vector<std::uint8_t>> frames;
+  std::vector<WaterGeometry> geometry;
+  for (int i = 0; i < kStations; ++i) {
+    const Eigen::Isometry3d pose = render_test::camera_at(fx.world, fx.rig, kStations_m[i]);
+    r.render(pose, kStations_m[i], fx.exposure, static_cast<std::uint64_t>(i), fx.bayer, fx.mask);
+    const cv::Mat raw(fx.rig.cam.height_px, fx.rig.cam.width_px, CV_8UC1, fx.bayer.data());
+    cv::Mat bgr, small;
+    cv::cvtColor(raw, bgr, cv::COLOR_BayerBG2BGR);
+    cv::resize(bgr, small, cv::Size(kW, kH), 0, 0, cv::INTER_LINEAR);
+    frames.emplace_back(small.data, small.data + 3 * kW * kH);
+    WaterGeometry g;
+    g.k << fx.rig.cam.fx_px * scale, 0, (fx.rig.cam.cx_px + 0.5) * scale - 0.5, 0, fx.rig.cam.fy_px * scale,
+        (fx.rig.cam.cy_px + 0.5) * scale - 0.5, 0, 0, 1;
+    g.r_world_cam = pose.linear();
+    g.height_m = pose.translation().z();
+    geometry.push_back(g);
+  }
+  RiverSegmenter s;
+  SegmenterParams p;
+  s.configure(p);
+  SegmentStats st;
+  int i = 0;
+  for (auto _ : state) {
+    const WaterGeometry& g = geometry[static_cast<std::size_t>(i % kStations)];
+    benchmark::DoNotOptimize(s.segment(frames[static_cast<std::size_t>(i % kStations)].data(), g.horizon(), g, st));
+    ++i;
+  }
+  state.counters["reflections"] = st.dense_reflections + st.flat_reflections;
+  state.counters["positives"] = st.positives;
+}
+BENCHMARK(BM_SegmentSimulatorFrame)->Unit(benchmark::kMillisecond);
 
 }  // namespace
 

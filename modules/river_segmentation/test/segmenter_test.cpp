@@ -77,6 +77,8 @@ TEST(RiverSegmenter, SyntheticWaterBelowFoliageAboveIsSegmented) {
   RiverSegmenter s;
   SegmenterParams p;
   p.reflections = false;
+  p.dense_reflections = false;
+  p.gmm_positives = true;  // the paper's GMM examples: nothing here is mirrored
   p.adaptive = false;
   ASSERT_TRUE(s.configure(p));
   std::vector<std::uint8_t> img, truth;
@@ -94,6 +96,8 @@ TEST(RiverSegmenter, BankBelowTheHorizonLooksLikeTheNonRiverModel) {
   RiverSegmenter s;
   SegmenterParams p;
   p.reflections = false;
+  p.dense_reflections = false;
+  p.gmm_positives = true;  // the paper's GMM examples: nothing here is mirrored
   p.adaptive = false;
   ASSERT_TRUE(s.configure(p));
   std::vector<std::uint8_t> img, truth;
@@ -160,6 +164,140 @@ TEST(ReflectionGeometry, SearchSegmentContainsTheReflectionOfAPitchedRolledCamer
     // And the truth is below the horizon.
     EXPECT_LT(g.horizon().dot(Eigen::Vector3d(truth.x(), truth.y(), 1.0)), 0.0);
   }
+}
+
+TEST(ReflectionGeometry, MirrorSourceSegmentByHandLevelCamera) {
+  const WaterGeometry g = level_camera(3.0);
+  // Water pixel (349.5, 359.5): camera ray (0.1, 0.4, 1), world (0.1, 1, -0.4);
+  // it meets the water at W = (0.75, 7.5, 0) (scale 7.5 from the 3 m camera).
+  // The mirrored ray (0.1, 1, 0.4) vanishes at (319.5 + 30, 239.5 - 120).
+  Eigen::Vector2d near, far;
+  ASSERT_TRUE(mirror_source_segment(g, 349.5, 359.5, 2.0, near, far));
+  EXPECT_NEAR(far.x(), 349.5, 1e-9);
+  EXPECT_NEAR(far.y(), 119.5, 1e-9);
+  // 2 m along it from W: (0.9349, 9.3490, 0.7396), camera (0.9349, 2.2604,
+  // 9.3490) -> (349.5, 239.5 + 300 * 0.24178) = (349.5, 312.03).
+  EXPECT_NEAR(near.x(), 349.5, 1e-6);
+  EXPECT_NEAR(near.y(), 312.03, 0.01);
+  // The point (2, 20, 5) of MirroredPointByHandLevelCamera is W + 12.5 (0.1,
+  // 1, 0.4): its direct image (349.5, 209.5) lies between the two ends.
+  EXPECT_GT(209.5, far.y());
+  EXPECT_LT(209.5, near.y());
+  // Above the horizon a pixel is not on the water.
+  EXPECT_FALSE(mirror_source_segment(g, 349.5, 200.0, 2.0, near, far));
+}
+
+TEST(ReflectionGeometry, MirrorSourceSegmentInvertsTheReflectionOfAPitchedRolledCamera) {
+  WaterGeometry g = level_camera(4.0);
+  const Eigen::Matrix3d pitch = Eigen::AngleAxisd(-8.0 * std::numbers::pi / 180, Eigen::Vector3d::UnitX()).toRotationMatrix();
+  const Eigen::Matrix3d roll = Eigen::AngleAxisd(3.0 * std::numbers::pi / 180, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+  g.r_world_cam = g.r_world_cam * pitch.transpose() * roll;
+  const Eigen::Vector3d cam(0, 0, 4.0);
+  const auto project = [&](const Eigen::Vector3d& pw) {
+    const Eigen::Vector3d pc = g.r_world_cam.transpose() * (pw - cam);
+    return Eigen::Vector2d((g.k * (pc / pc.z())).head<2>());
+  };
+  for (const Eigen::Vector3d& p : {Eigen::Vector3d(-3, 15, 6), Eigen::Vector3d(5, 40, 9), Eigen::Vector3d(1, 8, 4.5)}) {
+    const Eigen::Vector2d direct = project(p);
+    const Eigen::Vector2d reflection = project(Eigen::Vector3d(p.x(), p.y(), -p.z()));
+    Eigen::Vector2d a, b;
+    ASSERT_TRUE(mirror_source_segment(g, reflection.x(), reflection.y(), 2.0, a, b));
+    const Eigen::Vector2d ab = b - a;
+    const double t = std::clamp((direct - a).dot(ab) / ab.squaredNorm(), 0.0, 1.0);
+    EXPECT_LT((a + t * ab - direct).norm(), 1e-6) << "point " << p.transpose();
+    EXPECT_GT(t, 0.0);
+    EXPECT_LT(t, 1.0);
+  }
+}
+
+// The camera's own horizon (row 239.5 for level_camera): below it, water that
+// mirrors the scene above (far away: exactly about the horizon row), beside a
+// bank of the same colours and texture that mirrors nothing.
+constexpr int kMirrorRow = 239;  // rows 0..239 above, 240..479 below; y mirrors to 479 - y
+void mirrored_scene(std::vector<std::uint8_t>& bgr, int bank_x, bool flat_sky, std::vector<std::uint8_t>* truth) {
+  bgr.assign(3 * kW * kH, 0);
+  if (truth) truth->assign(kW * kH, 0);
+  const auto above = [&](int x, int y, std::uint8_t* p) {
+    if (flat_sky) {
+      p[0] = 230, p[1] = 200, p[2] = 180;  // pale blue (BGR)
+    } else {
+      const double t = 90.0 * noise(x / 3, y / 3, 2);
+      p[0] = clamp8(30 + 0.3 * t), p[1] = clamp8(80 + t), p[2] = clamp8(50 + 0.5 * t);
+    }
+  };
+  for (int y = 0; y < kH; ++y) {
+    for (int x = 0; x < kW; ++x) {
+      std::uint8_t* p = &bgr[static_cast<std::size_t>(3 * (y * kW + x))];
+      if (y <= kMirrorRow) {
+        above(x, y, p);
+      } else if (x >= bank_x) {
+        above(x, 2 * kMirrorRow + 1 - y, p);  // the mirror image, 80 % as bright
+        for (int c = 0; c < 3; ++c) p[c] = static_cast<std::uint8_t>(0.8 * p[c]);
+        if (truth) (*truth)[static_cast<std::size_t>(y * kW + x)] = 1;
+      } else if (flat_sky) {
+        p[0] = 60, p[1] = 110, p[2] = 140;  // flat brown mud
+      } else {
+        const double t = 90.0 * noise(x / 3, y / 3, 7);  // the same texture, not mirrored
+        p[0] = clamp8(30 + 0.3 * t), p[1] = clamp8(80 + t), p[2] = clamp8(50 + 0.5 * t);
+      }
+    }
+  }
+}
+
+// Fractions of the patches wholly below the horizon and on the water / on the
+// bank that are labelled reflection (3).
+std::pair<double, double> reflection_fractions(const RiverSegmenter& s, int bank_x) {
+  const int ps = s.params().patch_px;
+  int water = 0, water_hits = 0, bank = 0, bank_hits = 0;
+  for (int c = 0; c < s.patches_x() * s.patches_y(); ++c) {
+    const int x0 = (c % s.patches_x()) * ps;
+    if (s.patch_side()[static_cast<std::size_t>(c)] != 1) continue;
+    const bool hit = s.patch_label()[static_cast<std::size_t>(c)] == 3;
+    if (x0 >= bank_x) {
+      ++water, water_hits += hit ? 1 : 0;
+    } else if (x0 + ps <= bank_x) {
+      ++bank, bank_hits += hit ? 1 : 0;
+    }
+  }
+  return {static_cast<double>(water_hits) / std::max(water, 1), static_cast<double>(bank_hits) / std::max(bank, 1)};
+}
+
+TEST(RiverSegmenter, DenseReflectionsFindTheMirroredSceneAndNotTheBank) {
+  SegmenterParams p;
+  p.reflections = false;  // the corners' own matches would also label the water
+  p.adaptive = false;
+  p.dense_reflections = true;
+  p.reflection_floor = 0.8;
+  const WaterGeometry g = level_camera(3.0);
+  const Eigen::Vector3d l = g.horizon();
+  for (const bool flat : {false, true}) {
+    RiverSegmenter s;
+    ASSERT_TRUE(s.configure(p));
+    std::vector<std::uint8_t> img, truth;
+    mirrored_scene(img, 240, flat, &truth);
+    SegmentStats st;
+    s.segment(img.data(), l, g, st);
+    const auto [water, bank] = reflection_fractions(s, 240);
+    std::printf("%s: water patches matched %.3f, bank %.3f (ncc %d, colour %d)\n", flat ? "flat sky" : "textured",
+                water, bank, st.dense_reflections, st.flat_reflections);
+    EXPECT_GT(water, 0.95);
+    EXPECT_LT(bank, 0.05);  // chance correlations of the unmirrored texture
+    EXPECT_GT(flat ? st.flat_reflections : st.dense_reflections, 0);
+    // The matched water is river whatever the SVM says (the floor).
+    int low = 0;
+    for (int c = 0; c < s.patches_x() * s.patches_y(); ++c)
+      low += s.patch_label()[static_cast<std::size_t>(c)] == 3 && s.patch_probability()[static_cast<std::size_t>(c)] < 0.8f;
+    EXPECT_EQ(low, 0);
+  }
+  // Without the dense search nothing is labelled a reflection.
+  p.dense_reflections = false;
+  RiverSegmenter s;
+  ASSERT_TRUE(s.configure(p));
+  std::vector<std::uint8_t> img;
+  mirrored_scene(img, 240, false, nullptr);
+  SegmentStats st;
+  s.segment(img.data(), l, g, st);
+  EXPECT_EQ(reflection_fractions(s, 240).first, 0.0);
 }
 
 TEST(Novelty, LogRatioOfTwoKnownGaussians) {
