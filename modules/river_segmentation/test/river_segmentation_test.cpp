@@ -240,5 +240,17 @@ TEST_F(SegmentationModuleTest, SteadyStateDoesNotAllocateAndStaysInBudget) {
   EXPECT_GE(module_->counters().processed - before, 9u);
 }
 
+TEST(SegmentationModuleConfig, ReflectionExamplesWithoutAnyReflectionSearchNameTheKey) {
+  Result<config::Config> c = config::Config::load_string(
+      "river_segmentation:\n  reflections: false\n  dense_reflections: false\n", "test.yaml");
+  ASSERT_TRUE(c.is_ok());
+  runtime::ReplayScheduler scheduler(*c);
+  RiverSegmentation module;
+  scheduler.add_module(module);
+  const Status st = scheduler.configure();
+  ASSERT_FALSE(st.is_ok());
+  EXPECT_NE(st.to_string().find("river_segmentation.positives"), std::string::npos) << st.to_string();
+}
+
 }  // namespace
 }  // namespace rivermap::modules

@@ -300,6 +300,34 @@ TEST(RiverSegmenter, DenseReflectionsFindTheMirroredSceneAndNotTheBank) {
   EXPECT_EQ(reflection_fractions(s, 240).first, 0.0);
 }
 
+TEST(RiverSegmenter, AFrameWithoutReflectionsTakesTheGmmExamples) {
+  // Nothing in synthetic() is mirrored: with reflection examples only, the
+  // frame falls back to the GMM-confident patches, unless told not to.
+  std::vector<std::uint8_t> img, truth;
+  synthetic(img, 0, &truth);
+  for (const int min_examples : {20, 0}) {
+    RiverSegmenter s;
+    SegmenterParams p;
+    p.reflections = false;
+    p.adaptive = false;
+    p.min_reflection_examples = min_examples;
+    ASSERT_TRUE(s.configure(p));
+    SegmentStats st;
+    const bool trained = s.segment(img.data(), kLevelHorizon, level_camera(3.0), st);
+    EXPECT_EQ(st.dense_reflections + st.flat_reflections, 0);
+    if (min_examples > 0) {
+      EXPECT_TRUE(st.gmm_fallback);
+      EXPECT_TRUE(trained);
+      EXPECT_GT(st.positives, 100);
+      EXPECT_LE(pixel_error_pct(s, truth), 3.0);
+    } else {
+      EXPECT_FALSE(st.gmm_fallback);
+      EXPECT_FALSE(trained);  // no river example: no SVM
+      EXPECT_EQ(st.positives, 0);
+    }
+  }
+}
+
 TEST(Novelty, LogRatioOfTwoKnownGaussians) {
   constexpr int kDim = 2;
   DiagGmm cur, old;
