@@ -56,6 +56,8 @@ Status RiverSegmentation::configure(runtime::ModuleContext& ctx) {
   sp_.dense_flat_max_ratio = cfg->get_double("dense_flat_max_ratio");
   sp_.dense_ncc_chroma_dn = cfg->get_double("dense_ncc_chroma_dn");
   sp_.reflection_floor = cfg->get_double("reflection_floor");
+  sp_.river_needs_reflection = cfg->get_bool("river_needs_reflection");
+  sp_.river_min_reflected_fraction = cfg->get_double("river_min_reflected_fraction");
   sp_.adaptive = cfg->get_bool("adaptive");
   sp_.lambda = cfg->get_double("lambda");
   sp_.reservoir_capacity = static_cast<int>(cfg->get_int("reservoir_capacity"));

@@ -63,7 +63,7 @@
 // Memory budget: 40 MiB, counted in configure: the image subscription ring (one
 // StereoImage reserved to its bounds, 4.7 MB), the full-resolution BGR image
 // (2.4 MB), the working planes (Lab, grey, gradients, LBP, Harris: ~9 MB at 640x480;
-// the Lab integral image of the dense reflections 3.7 MB),
+// the reflection searches' integral images of Lab, grey and grey^2: 7.4 MB),
 // patch descriptors, GMM/SVM buffers, the reservoir, the output message (0.8 MB).
 // After configure nothing allocates (tests: test::AllocationScope); OpenCV writes
 // only into headers over these buffers (the pointer is checked after each call),
@@ -96,7 +96,7 @@ class RiverSegmentation final : public runtime::Module {
   static constexpr std::size_t kPoseRing = 128;     // 0.64 s of 200 Hz poses
   static constexpr int kMaxImageSide_px = 2048;
 
-  static constexpr std::array<config::ParamSpec, 41> kParams{{
+  static constexpr std::array<config::ParamSpec, 43> kParams{{
       {.key = "pose_source", .type = config::ParamType::kEnum, .unit = "", .default_value = "ground_truth",
        .choices = "ground_truth|estimate", .description = "ground_truth = rt/gt/pose, estimate = rt/estimation/pose"},
       {.key = "pose_max_gap_s", .type = config::ParamType::kDouble, .unit = "s", .default_value = "0.1", .min = 0.001,
@@ -162,6 +162,11 @@ class RiverSegmentation final : public runtime::Module {
        .min = 0, .max = 10, .description = "highest lightness of a flat match relative to its source"},
       {.key = "dense_ncc_chroma_dn", .type = config::ParamType::kDouble, .unit = "DN", .default_value = "8",
        .min = 0, .max = 255, .description = "Lab chroma distance of an NCC match to its source (255: unchecked)"},
+      {.key = "river_needs_reflection", .type = config::ParamType::kBool, .unit = "", .default_value = "true",
+       .description = "a connected region called river with too few reflection matches in it is dropped"},
+      {.key = "river_min_reflected_fraction", .type = config::ParamType::kDouble, .unit = "1",
+       .default_value = "0.05", .min = 0, .max = 1,
+       .description = "... fewer matches than this fraction of its patches (and at least one)"},
       {.key = "reflection_floor", .type = config::ParamType::kDouble, .unit = "1", .default_value = "0.8", .min = 0,
        .max = 1, .description = "P(river) of a reflection-matched patch is at least this (0: matches only train)"},
       {.key = "adaptive", .type = config::ParamType::kBool, .unit = "", .default_value = "true",

@@ -360,6 +360,8 @@ bool RiverSegmenter::configure(const SegmenterParams& p) {
   side_.assign(static_cast<std::size_t>(np_), 0);
   label_.assign(static_cast<std::size_t>(np_), 0);
   mirror_ncc_.assign(static_cast<std::size_t>(np_), 0.f);
+  component_.assign(static_cast<std::size_t>(np_), 0);
+  queue_.assign(static_cast<std::size_t>(np_), 0);
   const std::size_t integral =
       p.reflections || p.dense_reflections ? static_cast<std::size_t>((p.width_px + 1) * (p.height_px + 1)) : 0;
   lab_sum_.assign(3 * integral, 0);
@@ -671,6 +673,36 @@ void RiverSegmenter::find_dense_reflections(const Eigen::Vector3d& l, const Wate
   }
 }
 
+void RiverSegmenter::drop_unreflected_components(SegmentStats& stats) {
+  // 4-connected components of the patches called river; a component with
+  // fewer reflection matches than river_min_reflected_fraction of its patches
+  // (and none) is set to P = 0.
+  std::fill(component_.begin(), component_.end(), 0);
+  const auto river = [&](int c) { return side_[static_cast<std::size_t>(c)] != 0 && prob_[static_cast<std::size_t>(c)] > 0.5f; };
+  for (int seed = 0; seed < np_; ++seed) {
+    if (component_[static_cast<std::size_t>(seed)] != 0 || !river(seed)) continue;
+    int head = 0, tail = 0;
+    int matched = 0;
+    queue_[static_cast<std::size_t>(tail++)] = seed;
+    component_[static_cast<std::size_t>(seed)] = 1;
+    while (head < tail) {
+      const int c = queue_[static_cast<std::size_t>(head++)];
+      matched += label_[static_cast<std::size_t>(c)] == 3 ? 1 : 0;
+      const int x = c % nx_, y = c / nx_;
+      const int next[4] = {x > 0 ? c - 1 : -1, x + 1 < nx_ ? c + 1 : -1, y > 0 ? c - nx_ : -1, y + 1 < ny_ ? c + nx_ : -1};
+      for (const int n : next) {
+        if (n < 0 || component_[static_cast<std::size_t>(n)] != 0 || !river(n)) continue;
+        component_[static_cast<std::size_t>(n)] = 1;
+        queue_[static_cast<std::size_t>(tail++)] = n;
+      }
+    }
+    if (matched > 0 && matched >= p_.river_min_reflected_fraction * tail) continue;
+    // The queue still lists the component's patches.
+    for (int i = 0; i < tail; ++i) prob_[static_cast<std::size_t>(queue_[static_cast<std::size_t>(i)])] = 0.0f;
+    stats.dropped_patches += tail;
+  }
+}
+
 bool RiverSegmenter::segment(const std::uint8_t* bgr, const Eigen::Vector3d& l, const WaterGeometry& geometry,
                              SegmentStats& stats) {
   stats = SegmentStats{};
@@ -793,6 +825,8 @@ bool RiverSegmenter::segment(const std::uint8_t* bgr, const Eigen::Vector3d& l, 
       if (label_[static_cast<std::size_t>(c)] == 3)
         prob_[static_cast<std::size_t>(c)] = std::max(prob_[static_cast<std::size_t>(c)], static_cast<float>(p_.reflection_floor));
   }
+  // Only where the matches are the frame's river evidence (not with the GMM's examples).
+  if (p_.river_needs_reflection && !p_.gmm_positives && !stats.gmm_fallback) drop_unreflected_components(stats);
   // Adaptive memory: this frame's river patches join the reservoir, then every
   // stored patch ages one frame (present next frame with probability lambda).
   if (p_.adaptive) {

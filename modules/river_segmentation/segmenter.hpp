@@ -173,6 +173,12 @@ struct SegmenterParams {
   // An NCC match also needs its chroma within this of the source's and its
   // lightness at most dense_flat_max_ratio of it.
   double dense_ncc_chroma_dn = 8.0;
+  // A connected region called river with no reflection match in it, or
+  // fewer than this fraction of its patches, is dropped (P = 0): a bank the
+  // SVM calls river mirrors nothing, but for chance matches of its texture.
+  // Only when the river examples are the matches (not the GMM's).
+  bool river_needs_reflection = true;
+  double river_min_reflected_fraction = 0.05;
   // A matched patch's P(river) is at least this (0: the match only trains).
   double reflection_floor = 0.8;
   bool adaptive = true;
@@ -192,6 +198,7 @@ struct SegmentStats {
   int dense_reflections = 0;            // below-horizon patches matched to their mirror source (NCC)
   int flat_reflections = 0;             // ... by colour (flat patches)
   bool gmm_fallback = false;            // too few matches: GMM-confident patches were the examples
+  int dropped_patches = 0;              // river patches of regions without a reflection match
   int reservoir = 0;
   bool svm = false;  // false: fell back (no SVM this frame)
 };
@@ -226,6 +233,7 @@ class RiverSegmenter {
  private:
   void compute_planes(const std::uint8_t* bgr);
   void find_reflections(const Eigen::Vector3d& horizon, const WaterGeometry& g, SegmentStats& stats);
+  void drop_unreflected_components(SegmentStats& stats);
   void find_dense_reflections(const Eigen::Vector3d& horizon, const WaterGeometry& g, SegmentStats& stats);
   // The searches' window arithmetic over (2 hw + 1)^2 windows centred at
   // (cu, cv): sums, variance [DN^2] and mean Lab from the integral images
@@ -252,6 +260,8 @@ class RiverSegmenter {
   std::vector<float> prob_, feat_mean_, feat_std_;
   std::vector<std::uint8_t> side_, label_;
   std::vector<float> mirror_ncc_;
+  std::vector<std::uint8_t> component_;  // visited (drop_unreflected_components)
+  std::vector<int> queue_;
   // (w + 1) x (h + 1) integral images (reflection searches): lab_ (x 3), grey_, grey_^2.
   std::vector<std::int32_t> lab_sum_, grey_sum_;
   std::vector<std::int64_t> grey_sq_sum_;

@@ -300,6 +300,57 @@ TEST(RiverSegmenter, DenseReflectionsFindTheMirroredSceneAndNotTheBank) {
   EXPECT_EQ(reflection_fractions(s, 240).first, 0.0);
 }
 
+TEST(RiverSegmenter, ARiverLookingRegionThatMirrorsNothingIsDropped) {
+  // Water (x >= 240) mirrors the foliage above; a strip of bushes (160..239,
+  // the foliage's own look) separates it from an island (x < 160) with the
+  // water's colour and texture statistics (the mirror image of foliage 300 px
+  // away), which mirrors nothing but a few chance matches of its texture.
+  std::vector<std::uint8_t> img;
+  mirrored_scene(img, 240, false, nullptr);
+  for (int y = kMirrorRow + 1; y < kH; ++y) {
+    for (int x = 0; x < 240; ++x) {
+      std::uint8_t* p = &img[static_cast<std::size_t>(3 * (y * kW + x))];
+      if (x < 160) {
+        const std::uint8_t* src = &img[static_cast<std::size_t>(3 * (y * kW + x + 300))];
+        std::copy_n(src, 3, p);
+      } else {
+        const double t = 90.0 * noise(x / 3, y / 3, 5);
+        p[0] = clamp8(30 + 0.3 * t), p[1] = clamp8(80 + t), p[2] = clamp8(50 + 0.5 * t);
+      }
+    }
+  }
+  const WaterGeometry g = level_camera(3.0);
+  const auto island_river_fraction = [&](const RiverSegmenter& s) {
+    const int ps = s.params().patch_px;
+    int n = 0, river = 0;
+    for (int c = 0; c < s.patches_x() * s.patches_y(); ++c) {
+      if (s.patch_side()[static_cast<std::size_t>(c)] != 1 || (c % s.patches_x()) * ps + ps > 160) continue;
+      ++n, river += s.patch_probability()[static_cast<std::size_t>(c)] > 0.5f ? 1 : 0;
+    }
+    return static_cast<double>(river) / std::max(n, 1);
+  };
+  for (const bool filter : {false, true}) {
+    RiverSegmenter s;
+    SegmenterParams p;
+    p.adaptive = false;
+    p.river_needs_reflection = filter;
+    ASSERT_TRUE(s.configure(p));
+    SegmentStats st;
+    ASSERT_TRUE(s.segment(img.data(), g.horizon(), g, st));
+    const double island = island_river_fraction(s);
+    std::printf("river_needs_reflection %d: island called river %.3f, dropped %d patches\n", filter, island,
+                st.dropped_patches);
+    if (filter) {
+      EXPECT_EQ(island, 0.0);
+      EXPECT_GT(st.dropped_patches, 0);
+    } else {
+      EXPECT_GT(island, 0.5);  // the SVM alone calls it river
+      EXPECT_EQ(st.dropped_patches, 0);
+    }
+    EXPECT_GT(reflection_fractions(s, 240).first, 0.95);  // the water stays matched
+  }
+}
+
 TEST(RiverSegmenter, AFrameWithoutReflectionsTakesTheGmmExamples) {
   // Nothing in synthetic() is mirrored: with reflection examples only, the
   // frame falls back to the GMM-confident patches, unless told not to.
