@@ -138,22 +138,28 @@ TEST(ReflectionGeometry, MirroredPointByHandLevelCamera) {
   EXPECT_FALSE(reflection_pixel(g, 349.5, 300.0, 10.0, r));
 }
 
-TEST(ReflectionGeometry, SearchSegmentContainsTheReflectionOfAPitchedRolledCamera) {
+// level_camera at 4 m, pitched 8 deg down (about camera x) and rolled 3 deg
+// (about camera z); project_world maps a world point through it.
+WaterGeometry tilted_camera() {
   WaterGeometry g = level_camera(4.0);
-  // Pitch 8 deg down (about camera x), roll 3 deg (about camera z).
   const Eigen::Matrix3d pitch = Eigen::AngleAxisd(-8.0 * std::numbers::pi / 180, Eigen::Vector3d::UnitX()).toRotationMatrix();
   const Eigen::Matrix3d roll = Eigen::AngleAxisd(3.0 * std::numbers::pi / 180, Eigen::Vector3d::UnitZ()).toRotationMatrix();
   g.r_world_cam = g.r_world_cam * pitch.transpose() * roll;
-  const Eigen::Vector3d cam(0, 0, 4.0);
-  const auto project = [&](const Eigen::Vector3d& pw) {
-    const Eigen::Vector3d pc = g.r_world_cam.transpose() * (pw - cam);
-    return Eigen::Vector2d((g.k * (pc / pc.z())).head<2>());
-  };
+  return g;
+}
+Eigen::Vector2d project_world(const WaterGeometry& g, const Eigen::Vector3d& pw) {
+  const Eigen::Vector3d pc = g.r_world_cam.transpose() * (pw - Eigen::Vector3d(0, 0, g.height_m));
+  return (g.k * (pc / pc.z())).head<2>();
+}
+
+TEST(ReflectionGeometry, SearchSegmentContainsTheReflectionOfAPitchedRolledCamera) {
+  const WaterGeometry g = tilted_camera();
+  const auto project = [&](const Eigen::Vector3d& pw) { return project_world(g, pw); };
   for (const Eigen::Vector3d& p : {Eigen::Vector3d(-3, 15, 6), Eigen::Vector3d(5, 40, 9), Eigen::Vector3d(1, 8, 4.5)}) {
     const Eigen::Vector2d uv = project(p);
     const Eigen::Vector2d truth = project(Eigen::Vector3d(p.x(), p.y(), -p.z()));
     Eigen::Vector2d r;
-    ASSERT_TRUE(reflection_pixel(g, uv.x(), uv.y(), (p - cam).norm(), r));
+    ASSERT_TRUE(reflection_pixel(g, uv.x(), uv.y(), (p - Eigen::Vector3d(0, 0, g.height_m)).norm(), r));
     EXPECT_NEAR((r - truth).norm(), 0.0, 1e-6);
     Eigen::Vector2d a, b;
     ASSERT_TRUE(reflection_segment(g, uv.x(), uv.y(), 2.0, 200.0, a, b));
@@ -188,15 +194,8 @@ TEST(ReflectionGeometry, MirrorSourceSegmentByHandLevelCamera) {
 }
 
 TEST(ReflectionGeometry, MirrorSourceSegmentInvertsTheReflectionOfAPitchedRolledCamera) {
-  WaterGeometry g = level_camera(4.0);
-  const Eigen::Matrix3d pitch = Eigen::AngleAxisd(-8.0 * std::numbers::pi / 180, Eigen::Vector3d::UnitX()).toRotationMatrix();
-  const Eigen::Matrix3d roll = Eigen::AngleAxisd(3.0 * std::numbers::pi / 180, Eigen::Vector3d::UnitZ()).toRotationMatrix();
-  g.r_world_cam = g.r_world_cam * pitch.transpose() * roll;
-  const Eigen::Vector3d cam(0, 0, 4.0);
-  const auto project = [&](const Eigen::Vector3d& pw) {
-    const Eigen::Vector3d pc = g.r_world_cam.transpose() * (pw - cam);
-    return Eigen::Vector2d((g.k * (pc / pc.z())).head<2>());
-  };
+  const WaterGeometry g = tilted_camera();
+  const auto project = [&](const Eigen::Vector3d& pw) { return project_world(g, pw); };
   for (const Eigen::Vector3d& p : {Eigen::Vector3d(-3, 15, 6), Eigen::Vector3d(5, 40, 9), Eigen::Vector3d(1, 8, 4.5)}) {
     const Eigen::Vector2d direct = project(p);
     const Eigen::Vector2d reflection = project(Eigen::Vector3d(p.x(), p.y(), -p.z()));
