@@ -188,6 +188,7 @@ struct SegmenterParams {
   int reservoir_min = 100;              // P_old used from this many patches
   double novelty_threshold = 8.0;       // eta [nats] above it: novel (non-river) below the horizon
   std::uint64_t seed = 1;
+  bool operator==(const SegmenterParams&) const = default;
 };
 
 // Per-frame diagnostics.

@@ -240,6 +240,12 @@ TEST_F(SegmentationModuleTest, SteadyStateDoesNotAllocateAndStaysInBudget) {
   EXPECT_GE(module_->counters().processed - before, 9u);
 }
 
+// `rivermap segment` runs the segmenter with SegmenterParams' own defaults:
+// they must be the module's.
+TEST_F(SegmentationModuleTest, DefaultConfigIsTheSegmentersDefaults) {
+  EXPECT_TRUE(module_->segmenter().params() == SegmenterParams{});
+}
+
 TEST(SegmentationModuleConfig, ReflectionExamplesWithoutAnyReflectionSearchNameTheKey) {
   Result<config::Config> c = config::Config::load_string(
       "river_segmentation:\n  reflections: false\n  dense_reflections: false\n", "test.yaml");
