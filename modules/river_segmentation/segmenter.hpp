@@ -6,7 +6,11 @@
 // examples, and the adaptive appearance model (IV-B): a reservoir of river
 // patches from earlier frames (age k kept with probability lambda^k), its
 // GMM P_old, and the novelty eta = log(P_cur / P_old) that turns piers and
-// boats below the horizon into non-river examples.
+// boats below the horizon into non-river examples. Beyond the paper (the
+// defaults, measured in docs/benchmarks.md): every below-horizon patch is
+// matched against the scene it would mirror (dense reflections), the matches
+// are the river examples instead of the GMM-confident patches, and a region
+// called river with too few matches in it is dropped.
 //
 // Everything is sized in configure(); segment() never allocates. Images are
 // at the working resolution; the horizon is a line l with l . (u, v, 1) < 0
