@@ -359,7 +359,6 @@ bool RiverSegmenter::configure(const SegmenterParams& p) {
   prob_.assign(static_cast<std::size_t>(np_), 0.f);
   side_.assign(static_cast<std::size_t>(np_), 0);
   label_.assign(static_cast<std::size_t>(np_), 0);
-  mirror_ncc_.assign(static_cast<std::size_t>(np_), 0.f);
   component_.assign(static_cast<std::size_t>(np_), 0);
   queue_.assign(static_cast<std::size_t>(np_), 0);
   const std::size_t integral =
@@ -630,7 +629,6 @@ void RiverSegmenter::find_dense_reflections(const Eigen::Vector3d& l, const Wate
   };
   std::uint8_t* tmpl = template_.data();  // the water window, flipped
   for (int c = 0; c < np_; ++c) {
-    mirror_ncc_[static_cast<std::size_t>(c)] = 0.0f;
     if (side_[static_cast<std::size_t>(c)] != 1) continue;
     const int ru = (c % nx_) * ps + ps / 2, rv = (c / nx_) * ps + ps / 2;
     Eigen::Vector2d a, b;
@@ -664,7 +662,6 @@ void RiverSegmenter::find_dense_reflections(const Eigen::Vector3d& l, const Wate
       if (!consistent(water, src, p_.dense_ncc_chroma_dn, 0.0)) continue;
       best = std::max(best, correlate(tmpl, mean_w, cu, cv, hw) / (n * std::sqrt(var_w * var_s)));
     }
-    mirror_ncc_[static_cast<std::size_t>(c)] = static_cast<float>(colour_match ? 1.0 : best);
     if (best > p_.dense_ncc_threshold || colour_match) {
       if (label_[static_cast<std::size_t>(c)] == 4) --stats.novel;
       label_[static_cast<std::size_t>(c)] = 3;

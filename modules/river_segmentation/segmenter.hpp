@@ -228,8 +228,6 @@ class RiverSegmenter {
   // Per patch: 0 above, 1 below, 2 straddling the horizon (last frame).
   std::span<const std::uint8_t> patch_side() const { return side_; }
   std::span<const std::uint8_t> patch_label() const { return label_; }  // 0 none, 1 pos, 2 neg, 3 reflection, 4 novel
-  // Per patch: best NCC with its mirror source (dense reflections), 0 if none.
-  std::span<const float> patch_mirror_ncc() const { return mirror_ncc_; }
   const PatchReservoir& reservoir() const { return reservoir_; }
   std::span<const float> descriptors() const { return feat_; }
   // Descriptor of one patch at top-left (x0, y0) of the last frame's planes (tests).
@@ -264,7 +262,6 @@ class RiverSegmenter {
   std::vector<std::int8_t> train_y_;
   std::vector<float> prob_, feat_mean_, feat_std_;
   std::vector<std::uint8_t> side_, label_;
-  std::vector<float> mirror_ncc_;
   std::vector<std::uint8_t> component_;  // visited (drop_unreflected_components)
   std::vector<int> queue_;
   // (w + 1) x (h + 1) integral images (reflection searches): lab_ (x 3), grey_, grey_^2.
