@@ -107,44 +107,70 @@ void CoarseFreeGrid::set_box(const Eigen::Vector3i& lo, const Eigen::Vector3i& h
   for (int a = 0; a < 3; ++a) lo_mod_(a) = ((lo(a) % n_(a)) + n_(a)) % n_(a);
 }
 
-// Amanatides-Woo traversal in cell units, clipped to the box.
+// Amanatides-Woo traversal in cell units, clipped to the box. The ring index
+// is stepped with the cell instead of recomputed (three divisions' worth per
+// cell otherwise): this loop runs ~50k times per scan.
 std::size_t CoarseFreeGrid::mark_segment(const Eigen::Vector3d& a_m, const Eigen::Vector3d& b_m) {
   const Eigen::Vector3d a = a_m / cell_;
   const Eigen::Vector3d d = b_m / cell_ - a;
-  Eigen::Vector3i c(static_cast<int>(std::floor(a.x())), static_cast<int>(std::floor(a.y())), static_cast<int>(std::floor(a.z())));
-  const Eigen::Vector3i last(static_cast<int>(std::floor(a.x() + d.x())), static_cast<int>(std::floor(a.y() + d.y())),
-                             static_cast<int>(std::floor(a.z() + d.z())));
-  Eigen::Vector3i step;
-  Eigen::Vector3d t_max;
-  Eigen::Vector3d t_delta;
+  std::array<int, 3> c{};
+  std::array<int, 3> last{};
+  std::array<int, 3> step{};
+  std::array<double, 3> t_max{};
+  std::array<double, 3> t_delta{};
   for (int i = 0; i < 3; ++i) {
+    c[i] = static_cast<int>(std::floor(a(i)));
+    last[i] = static_cast<int>(std::floor(a(i) + d(i)));
     if (d(i) > 0) {
-      step(i) = 1;
-      t_delta(i) = 1.0 / d(i);
-      t_max(i) = (c(i) + 1 - a(i)) / d(i);
+      step[i] = 1;
+      t_delta[i] = 1.0 / d(i);
+      t_max[i] = (c[i] + 1 - a(i)) / d(i);
     } else if (d(i) < 0) {
-      step(i) = -1;
-      t_delta(i) = -1.0 / d(i);
-      t_max(i) = (c(i) - a(i)) / d(i);
+      step[i] = -1;
+      t_delta[i] = -1.0 / d(i);
+      t_max[i] = (c[i] - a(i)) / d(i);
     } else {
-      step(i) = 0;
-      t_delta(i) = std::numeric_limits<double>::infinity();
-      t_max(i) = std::numeric_limits<double>::infinity();
+      step[i] = 0;
+      t_delta[i] = std::numeric_limits<double>::infinity();
+      t_max[i] = std::numeric_limits<double>::infinity();
     }
   }
+  if (!in_box({c[0], c[1], c[2]})) return 0;
+  // Ring coordinates and strides of index(): i = (m2 * n1 + m1) * n0 + m0.
+  std::array<int, 3> m{};
+  const std::array<std::ptrdiff_t, 3> stride = {1, n_.x(), static_cast<std::ptrdiff_t>(n_.x()) * n_.y()};
+  std::ptrdiff_t idx = 0;
+  for (int i = 0; i < 3; ++i) {
+    m[i] = c[i] - lo_(i) + lo_mod_(i);
+    if (m[i] >= n_(i)) m[i] -= n_(i);
+    idx += m[i] * stride[i];
+  }
   std::size_t marked = 0;
-  if (!in_box(c)) return 0;
   for (;;) {
-    set_free(c);
+    const auto u = static_cast<std::size_t>(idx);
+    bits_[u >> 6] |= std::uint64_t{1} << (u & 63);
     ++marked;
     if (c == last) break;
     int ax = 0;
-    if (t_max(1) < t_max(ax)) ax = 1;
-    if (t_max(2) < t_max(ax)) ax = 2;
-    if (t_max(ax) > 1.0) break;
-    c(ax) += step(ax);
-    if (c(ax) < lo_(ax) || c(ax) >= hi_(ax)) break;
-    t_max(ax) += t_delta(ax);
+    if (t_max[1] < t_max[ax]) ax = 1;
+    if (t_max[2] < t_max[ax]) ax = 2;
+    if (t_max[ax] > 1.0) break;
+    c[ax] += step[ax];
+    if (c[ax] < lo_(ax) || c[ax] >= hi_(ax)) break;
+    t_max[ax] += t_delta[ax];
+    if (step[ax] > 0) {
+      if (++m[ax] == n_(ax)) {
+        m[ax] = 0;
+        idx -= (n_(ax) - 1) * stride[ax];
+      } else {
+        idx += stride[ax];
+      }
+    } else if (m[ax]-- == 0) {
+      m[ax] = n_(ax) - 1;
+      idx += (n_(ax) - 1) * stride[ax];
+    } else {
+      idx -= stride[ax];
+    }
   }
   return marked;
 }
@@ -160,20 +186,27 @@ class MapTree final : public octomap::OcTree {
     OcTree::updateNodeLogOdds(node, update);
   }
 
-  // Removes every node whose cube is not inside [lo, hi) (map frame). Returns nodes removed.
-  std::size_t evict_outside(const octomap::point3d& lo, const octomap::point3d& hi) {
+  // Removes nodes whose cube is not inside [lo, hi) (map frame), deleting at
+  // most about max_nodes (a node whose children are all gone always goes
+  // too, so that no childless inner node is left to read as a pruned leaf).
+  // Returns true when nothing outside is left; else call again (the next
+  // call walks the boundary again and goes on where this one stopped).
+  // removed += nodes deleted.
+  bool evict_outside(const octomap::point3d& lo, const octomap::point3d& hi, std::size_t max_nodes, std::size_t& removed) {
     lo_ = lo;
     hi_ = hi;
     removed_ = 0;
-    if (root == nullptr) return 0;
+    budget_ = std::max<std::size_t>(1, max_nodes);
+    if (root == nullptr) return true;
     const std::array<unsigned, 3> k0 = {0, 0, 0};
     if (evict_recurs(root, k0, 1u << kTreeDepth)) {
-      delete_subtree(root);
+      delete_subtree(root);  // childless now: goes whatever the budget
       root = nullptr;
     }
     tree_size -= removed_;
     size_changed = true;
-    return removed_;
+    removed += removed_;
+    return budget_ > 0;
   }
 
  private:
@@ -194,16 +227,29 @@ class MapTree final : public octomap::OcTree {
     }
     return true;
   }
-  void delete_subtree(octomap::OcTreeNode* n) {
+  // Deletes n's subtree bottom-up while the budget lasts. Returns true if n
+  // itself went (then the caller clears its pointer); a node keeps only the
+  // children not reached, so it is never left childless.
+  bool delete_subtree(octomap::OcTreeNode* n) {
     octomap::AbstractOcTreeNode**& ch = ChildrenAccess::of(n);
     if (ch != nullptr) {
-      for (int i = 0; i < 8; ++i)
-        if (ch[i] != nullptr) delete_subtree(static_cast<octomap::OcTreeNode*>(ch[i]));
+      bool any = false;
+      for (int i = 0; i < 8; ++i) {
+        if (ch[i] == nullptr) continue;
+        if (budget_ > 0 && delete_subtree(static_cast<octomap::OcTreeNode*>(ch[i]))) {
+          ch[i] = nullptr;
+        } else {
+          any = true;
+        }
+      }
+      if (any) return false;
       delete[] ch;
       ch = nullptr;
     }
     delete n;
     ++removed_;
+    if (budget_ > 0) --budget_;
+    return true;
   }
   // Returns true if node lost all its children (the caller deletes it).
   bool evict_recurs(octomap::OcTreeNode* node, const std::array<unsigned, 3>& k0, unsigned span) {
@@ -218,8 +264,13 @@ class MapTree final : public octomap::OcTree {
       if (ch[i] == nullptr) continue;
       const std::array<unsigned, 3> c = {k0[0] + ((i & 1) ? half : 0), k0[1] + ((i & 2) ? half : 0), k0[2] + ((i & 4) ? half : 0)};
       auto* child = static_cast<octomap::OcTreeNode*>(ch[i]);
-      if (outside(c, half) || (!inside(c, half) && evict_recurs(child, c, half))) {
-        delete_subtree(child);
+      bool gone = false;
+      if (budget_ > 0 && !inside(c, half)) {
+        // Outside: delete what the budget allows. Across the boundary:
+        // recurse; a child left without children goes whatever the budget.
+        gone = outside(c, half) ? delete_subtree(child) : (evict_recurs(child, c, half) && delete_subtree(child));
+      }
+      if (gone) {
         ch[i] = nullptr;
       } else {
         any = true;
@@ -234,6 +285,7 @@ class MapTree final : public octomap::OcTree {
     return false;
   }
 
+  std::size_t budget_ = 0;
   bool keep_occupied_;
   octomap::point3d lo_;
   octomap::point3d hi_;
@@ -258,12 +310,19 @@ std::size_t coarse_bytes(const LocalMapConfig& c) {
   for (int a = 0; a < 3; ++a) cells *= static_cast<std::size_t>(std::ceil(window_extent(c)(a) / c.coarse_resolution_m)) + 2;
   return (cells / 64 + 1) * sizeof(std::uint64_t);
 }
+int near_half_keys(const LocalMapConfig& c) { return static_cast<int>(std::ceil(std::max(c.fine_free_range_m, 0.0) / c.resolution_m)) + 1; }
+// What the coarse map and the near cube take from the budget before the pool.
+std::size_t grid_bytes(const LocalMapConfig& c) {
+  const auto side = static_cast<std::size_t>(2 * near_half_keys(c));
+  return coarse_bytes(c) + (side * side * side / 64 + 1) * sizeof(std::uint64_t);
+}
 }  // namespace
 
 LocalMap::LocalMap(const LocalMapConfig& config)
     : config_(config),
-      pool_(std::make_unique<runtime::FixedPool>(pool_classes(config.budget_bytes - std::min(config.budget_bytes / 2, coarse_bytes(config))))),
+      pool_(std::make_unique<runtime::FixedPool>(pool_classes(config.budget_bytes - std::min(config.budget_bytes / 2, grid_bytes(config))))),
       coarse_(config.coarse_resolution_m, window_extent(config)),
+      near_(near_half_keys(config)),
       endpoint_set_(config.max_points_per_insert),
       free_set_(config.max_free_voxels_per_insert + config.max_points_per_insert) {
   {
@@ -330,13 +389,27 @@ void LocalMap::update_coarse_box() {
 }
 
 void LocalMap::evict_outside() {
+  update_coarse_box();  // the coarse ring is addressed by the window: it moves at once
+  evict_pending_ = true;
+  last_evicted_ = 0;
+  last_evict_ns_ = 0;
+  continue_eviction();
+}
+
+void LocalMap::continue_eviction() {
+  if (!evict_pending_) return;
   const auto t0 = std::chrono::steady_clock::now();
   const Eigen::Vector3d lo = window_min() - anchor_;
   const Eigen::Vector3d hi = window_max() - anchor_;
-  last_evicted_ = tree_->evict_outside(octomap::point3d(static_cast<float>(lo.x()), static_cast<float>(lo.y()), static_cast<float>(lo.z())),
-                                       octomap::point3d(static_cast<float>(hi.x()), static_cast<float>(hi.y()), static_cast<float>(hi.z())));
-  update_coarse_box();
-  last_evict_ns_ = static_cast<std::uint64_t>(std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::steady_clock::now() - t0).count());
+  evict_pending_ = !tree_->evict_outside(octomap::point3d(static_cast<float>(lo.x()), static_cast<float>(lo.y()), static_cast<float>(lo.z())),
+                                         octomap::point3d(static_cast<float>(hi.x()), static_cast<float>(hi.y()), static_cast<float>(hi.z())),
+                                         config_.evict_nodes_per_call, last_evicted_);
+  last_evict_ns_ += static_cast<std::uint64_t>(std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::steady_clock::now() - t0).count());
+}
+
+void LocalMap::finish_eviction() {
+  runtime::PoolScope scope(*pool_);
+  while (evict_pending_) continue_eviction();
 }
 
 bool LocalMap::recentre(const Eigen::Vector3d& position_m, bool force) {
@@ -357,10 +430,14 @@ bool LocalMap::recentre(const Eigen::Vector3d& position_m, bool force) {
     }
     return false;
   }
-  // On the voxel grid, so that the window's faces are voxel faces.
-  centre_ = anchor_ + ((position_m - anchor_) / config_.resolution_m).array().round().matrix() * config_.resolution_m;
+  // On the coarse grid, so that the window's faces are faces of coarse cells
+  // and of octree nodes of that size (res * 2^k): the eviction then splits no
+  // node smaller than a coarse cell along them.
+  const double snap_m = coarse_.cell_m();
+  centre_ = anchor_ + ((position_m - anchor_) / snap_m).array().round().matrix() * snap_m;
   if ((position_m - anchor_).norm() > kReanchorM) {  // rare: start a fresh tree around here
     tree_->clear();
+    evict_pending_ = false;
     coarse_.clear();
     anchor_ = position_m;
     centre_ = position_m;
@@ -382,11 +459,12 @@ InsertStats LocalMap::insert_scan(const Eigen::Vector3d& origin_m, std::span<con
   InsertStats stats;
   if (!anchored_ || !in_window(origin_m)) recentre(origin_m, true);
   const std::uint64_t overflows_before = pool_->overflow_count();
+  continue_eviction();
   const octomap::point3d o = to_map(origin_m);
   // More points than one batch holds: in batches, all of them.
   const std::size_t batch = std::max<std::size_t>(1, config_.max_points_per_insert);
   for (std::size_t i = 0; i < points.size(); i += batch) insert_chunk(o, points.subspan(i, std::min(batch, points.size() - i)), stats);
-  if (pool_high() && half_extent_ > config_.min_half_extent_m) {
+  if (!evict_pending_ && pool_high() && half_extent_ > config_.min_half_extent_m) {
     half_extent_ = std::max(config_.min_half_extent_m, half_extent_ - config_.shift_m);
     evict_outside();  // the farthest ring goes first
     stats.status = InsertStatus::kWindowShrunk;
@@ -398,9 +476,8 @@ InsertStats LocalMap::insert_scan(const Eigen::Vector3d& origin_m, std::span<con
 void LocalMap::add_fine_segment(const octomap::point3d& a, const octomap::point3d& b, InsertStats& stats) {
   if (free_cells_.size() >= config_.max_free_voxels_per_insert || !tree_->computeRayKeys(a, b, ray_)) return;
   for (const octomap::OcTreeKey& key : ray_) {
-    const std::uint64_t pk = pack(key);
-    if (endpoint_set_.contains(pk)) continue;
-    if (free_set_.insert(pk)) {
+    const int near = near_.bit_of(key);
+    if (near >= 0 ? !near_.test_and_set(near) : (!endpoint_set_.contains(pack(key)) && free_set_.insert(pack(key)))) {
       free_cells_.push_back(key);
       if (free_cells_.size() >= config_.max_free_voxels_per_insert) {
         if (stats.status == InsertStatus::kOk) stats.status = InsertStatus::kFreeSetFull;
@@ -415,6 +492,9 @@ void LocalMap::insert_chunk(const octomap::point3d& o, std::span<const MapPoint>
   free_set_.clear();
   endpoints_.clear();
   free_cells_.clear();
+  octomap::OcTreeKey origin_key;
+  if (!tree_->coordToKeyChecked(o, origin_key)) return;  // recentre() keeps the origin well inside the key range
+  near_.reset(origin_key);
   const Eigen::Vector3d lo_w = window_min() - anchor_;
   const Eigen::Vector3d hi_w = window_max() - anchor_;
   const double max_range_sq = config_.max_range_m * config_.max_range_m;
@@ -436,7 +516,7 @@ void LocalMap::insert_chunk(const octomap::point3d& o, std::span<const MapPoint>
     if ((p - o).norm_sq() > max_range_sq || !inside(p)) continue;
     octomap::OcTreeKey key;
     if (!tree_->coordToKeyChecked(p, key)) continue;
-    if (endpoint_set_.insert(pack(key))) endpoints_.push_back(key);
+    if (const int near = near_.bit_of(key); near >= 0 ? !near_.test_and_set(near) : endpoint_set_.insert(pack(key))) endpoints_.push_back(key);
   }
 
   const std::size_t stride = static_cast<std::size_t>(std::max(1, config_.free_ray_stride));
@@ -469,18 +549,38 @@ void LocalMap::insert_chunk(const octomap::point3d& o, std::span<const MapPoint>
   }
 
   // Endpoints, then free cells, while the pool has room for a worst-case update.
+  // An update that cannot change the leaf (already clamped in its direction,
+  // or an occupied leaf a free ray may not lower) is skipped, and its branch
+  // is left out of the inner-node pass: most free cells of a scan were
+  // already free (OctoMap's own early exit does the same search but still
+  // leaves the branch to be revisited).
+  const float clamp_min = tree_->getClampingThresMinLog();
+  const float clamp_max = tree_->getClampingThresMaxLog();
+  const float occupied = tree_->getOccupancyThresLog();
+  const auto no_op = [&](const octomap::OcTreeKey& key, bool hit) {
+    const octomap::OcTreeNode* leaf = tree_->search(key);
+    if (leaf == nullptr) return false;
+    const float l = leaf->getLogOdds();
+    return hit ? l >= clamp_max : (l <= clamp_min || (config_.keep_occupied && l > occupied));
+  };
   std::size_t applied_endpoints = 0;
   std::size_t applied_free = 0;
+  std::size_t changed_endpoints = 0;
   for (const octomap::OcTreeKey& key : endpoints_) {
     if (!pool_headroom()) break;
-    tree_->updateNode(key, true, true);
     ++applied_endpoints;
+    if (no_op(key, true)) continue;
+    tree_->updateNode(key, true, true);
+    endpoints_[changed_endpoints++] = key;
   }
+  std::size_t changed_free = 0;
   if (applied_endpoints == endpoints_.size()) {
     for (const octomap::OcTreeKey& key : free_cells_) {
       if (!pool_headroom()) break;
-      tree_->updateNode(key, false, true);
       ++applied_free;
+      if (no_op(key, false)) continue;
+      tree_->updateNode(key, false, true);
+      free_cells_[changed_free++] = key;
     }
   }
   const std::size_t skipped = (endpoints_.size() - applied_endpoints) + (free_cells_.size() - applied_free);
@@ -488,11 +588,11 @@ void LocalMap::insert_chunk(const octomap::point3d& o, std::span<const MapPoint>
     stats.skipped_updates += skipped;
     stats.status = InsertStatus::kBudgetFull;
   }
-  endpoints_.resize(applied_endpoints);
-  free_cells_.resize(applied_free);
+  endpoints_.resize(changed_endpoints);
+  free_cells_.resize(changed_free);
   update_inner_nodes();
-  stats.endpoints += endpoints_.size();
-  stats.free_cells += free_cells_.size();
+  stats.endpoints += applied_endpoints;
+  stats.free_cells += applied_free;
 }
 
 // The leaf updates ran lazily; fix the inner nodes (max of children, which the
@@ -596,34 +696,54 @@ struct SectorSearch {
       count = static_cast<int>(kSectorCount);
       return;
     }
-    const double ac = fast_atan2(0.5 * (y0 + y1), 0.5 * (x0 + x1));
-    double dmin = 0;
-    double dmax = 0;
-    for (const double x : {x0, x1})
-      for (const double y : {y0, y1}) {
-        double da = fast_atan2(y, x) - ac;
-        if (da > M_PI) da -= 2 * M_PI;
-        if (da < -M_PI) da += 2 * M_PI;
-        dmin = std::min(dmin, da);
-        dmax = std::max(dmax, da);
-      }
-    first = sector_of(ac + dmin - kFastAtanPadRad);
-    const int last = sector_of(ac + dmax + kFastAtanPadRad);
+    // The footprint's angular extent runs counter-clockwise from one corner
+    // to another; which two follows from where the box lies around the
+    // origin (its corners' angles are never computed for the other two).
+    double xs = x0, ys = y0, xe = x0, ye = y1;  // right of the origin, across the +x axis
+    if (x0 > 0) {
+      if (y0 > 0) xs = x1, ys = y0, xe = x0, ye = y1;
+      else if (y1 < 0) xs = x0, ys = y0, xe = x1, ye = y1;
+    } else if (x1 < 0) {
+      if (y0 > 0) xs = x1, ys = y1, xe = x0, ye = y0;
+      else if (y1 < 0) xs = x0, ys = y1, xe = x1, ye = y0;
+      else xs = x1, ys = y1, xe = x1, ye = y0;  // across the -x axis
+    } else if (y0 > 0) {
+      xs = x1, ys = y0, xe = x0, ye = y0;  // across the +y axis
+    } else {
+      xs = x0, ys = y1, xe = x1, ye = y1;  // across the -y axis
+    }
+    first = sector_of(fast_atan2(ys, xs) - kFastAtanPadRad);
+    const int last = sector_of(fast_atan2(ye, xe) + kFastAtanPadRad);
     count = (last - first + static_cast<int>(kSectorCount)) % static_cast<int>(kSectorCount) + 1;
+  }
+  // The box's sectors, or false if it is outside every sector's vertical band
+  // (taken at the box's farthest horizontal distance: conservative).
+  bool sectors_of(const Eigen::Vector3d& lo, const Eigen::Vector3d& hi, int& first, int& count) const {
+    const double hx = std::max(std::abs(lo.x() - o.x()), std::abs(hi.x() - o.x()));
+    const double hy = std::max(std::abs(lo.y() - o.y()), std::abs(hi.y() - o.y()));
+    const double band = kSectorHalfHeightM + std::sqrt(hx * hx + hy * hy) * band_tan;
+    if (lo.z() - o.z() > band || hi.z() - o.z() < -band) return false;
+    sector_span(lo, hi, first, count);
+    return true;
+  }
+  // An occupied voxel [lo, hi) at distance dist from the origin.
+  void add_voxel(const Eigen::Vector3d& lo, const Eigen::Vector3d& hi, double dist) {
+    int first = 0;
+    int count = 0;
+    if (dist >= range || !sectors_of(lo, hi, first, count)) return;
+    for (int k = 0; k < count; ++k) {
+      float& b = (*best)[(first + k) % kSectorCount];
+      b = std::min(b, static_cast<float>(dist));
+    }
   }
   void visit(const octomap::OcTreeNode* node, const std::array<unsigned, 3>& k0, unsigned span, double dist) {
     if (node->getLogOdds() <= tree->getOccupancyThresLog()) return;  // no occupied leaf below
     Eigen::Vector3d lo;
     for (int i = 0; i < 3; ++i) lo(i) = (static_cast<double>(k0[i]) - kKeyCentre) * res;
     const Eigen::Vector3d hi = lo + Eigen::Vector3d::Constant(span * res);
-    // Vertical band at the box's farthest horizontal distance (conservative).
-    const double hx = std::max(std::abs(lo.x() - o.x()), std::abs(hi.x() - o.x()));
-    const double hy = std::max(std::abs(lo.y() - o.y()), std::abs(hi.y() - o.y()));
-    const double band = kSectorHalfHeightM + std::hypot(hx, hy) * band_tan;
-    if (lo.z() - o.z() > band || hi.z() - o.z() < -band) return;
     int first = 0;
     int count = 0;
-    sector_span(lo, hi, first, count);
+    if (!sectors_of(lo, hi, first, count)) return;
     float worst = 0;
     for (int k = 0; k < count; ++k) worst = std::max(worst, (*best)[(first + k) % kSectorCount]);
     if (dist >= worst) return;
@@ -639,6 +759,7 @@ struct SectorSearch {
     std::size_t n = 0;
     for (unsigned i = 0; i < 8; ++i) {
       if (!tree->nodeChildExists(node, i)) continue;
+      if (tree->getNodeChild(node, i)->getLogOdds() <= tree->getOccupancyThresLog()) continue;  // visit() would return at once
       Eigen::Vector3d clo;
       for (int ax = 0; ax < 3; ++ax) clo(ax) = lo(ax) + (((i >> ax) & 1u) ? half * res : 0.0);
       const Eigen::Vector3d chi = clo + Eigen::Vector3d::Constant(half * res);
@@ -767,6 +888,9 @@ struct ConeSearch {
     const double dz = up ? hi.z() - o.z() : o.z() - lo.z();
     return dz >= 0 && dz >= h * cot_half;
   }
+  void add_voxel(const Eigen::Vector3d& lo, const Eigen::Vector3d& hi, double dist) {
+    if (dist < range && dist < best && overlaps(lo, hi)) best = static_cast<float>(dist);
+  }
   void visit(const octomap::OcTreeNode* node, const std::array<unsigned, 3>& k0, unsigned span, double dist) {
     if (node->getLogOdds() <= tree->getOccupancyThresLog()) return;
     if (dist >= best) return;
@@ -783,6 +907,7 @@ struct ConeSearch {
     std::size_t n = 0;
     for (unsigned i = 0; i < 8; ++i) {
       if (!tree->nodeChildExists(node, i)) continue;
+      if (tree->getNodeChild(node, i)->getLogOdds() <= tree->getOccupancyThresLog()) continue;  // visit() would return at once
       Eigen::Vector3d clo;
       for (int ax = 0; ax < 3; ++ax) clo(ax) = lo(ax) + (((i >> ax) & 1u) ? half * res : 0.0);
       const Eigen::Vector3d chi = clo + Eigen::Vector3d::Constant(half * res);
@@ -889,6 +1014,37 @@ void LocalMap::vertical_distances(const Eigen::Vector3d& origin_m, double max_ra
       }
     }
   }
+}
+
+void LocalMap::add_pending_returns(const Eigen::Vector3d& scan_origin_m, std::span<const MapPoint> points,
+                                   const Eigen::Vector3d& origin_m, double max_range_m, double cone_half_angle_rad,
+                                   SectorDistances& sectors, VerticalDistances& vertical) const {
+  if (!anchored_) return;  // no map yet: the unknown distances are 0 anyway
+  const Eigen::Vector3d o = origin_m - anchor_;
+  const double res = config_.resolution_m;
+  const double max_range_sq = config_.max_range_m * config_.max_range_m;
+  SectorSearch sector{tree_.get(), o, res, max_range_m, std::tan(kSectorElevationRad), &sectors.occupied_m};
+  const double cot_half = 1.0 / std::tan(cone_half_angle_rad);
+  ConeSearch up{tree_.get(), o, res, max_range_m, cot_half, true, vertical.up_occupied_m};
+  ConeSearch down{tree_.get(), o, res, max_range_m, cot_half, false, vertical.down_occupied_m};
+  for (const MapPoint& mp : points) {
+    // The returns insert_scan() will mark occupied (its range rule; the window
+    // is not applied: a return beyond it is no less an obstacle).
+    if (mp.kind != PointKind::kReturn) continue;
+    const Eigen::Vector3d p(mp.x_m, mp.y_m, mp.z_m);
+    if ((p - scan_origin_m).squaredNorm() > max_range_sq) continue;
+    octomap::OcTreeKey key;
+    if (!tree_->coordToKeyChecked(to_map(p), key)) continue;
+    Eigen::Vector3d lo;
+    for (int i = 0; i < 3; ++i) lo(i) = (static_cast<double>(key[i]) - kKeyCentre) * res;
+    const Eigen::Vector3d hi = lo + Eigen::Vector3d::Constant(res);
+    const double dist = (o - o.cwiseMax(lo).cwiseMin(hi)).norm();
+    sector.add_voxel(lo, hi, dist);
+    up.add_voxel(lo, hi, dist);
+    down.add_voxel(lo, hi, dist);
+  }
+  vertical.up_occupied_m = up.best;
+  vertical.down_occupied_m = down.best;
 }
 
 }  // namespace rivermap::velocity_limits

@@ -7,8 +7,13 @@
 //          has a kind: a solid return is occupied at the point and free along
 //          the ray; water and no-return points only clear space along the ray.
 // Window   recentre(position) moves the window when the vehicle is more than
-//          shift_m from its centre and evicts every node outside it. Outside
-//          the window everything is unknown.
+//          shift_m from its centre (snapped to the coarse grid) and evicts
+//          every node outside it, evict_nodes_per_call nodes per call: the
+//          rest goes in the next insert_scan() calls (a 5 m shift takes a few
+//          scans). Outside the window everything is unknown: state() and
+//          the collision check clip to it, the unknown rays end at it, and
+//          insert_scan() writes nothing there. Occupied nodes not yet evicted
+//          may still count in sector_distances() within its range: cautious.
 // Unknown  no node at a key = never observed. Queries report it as unknown;
 //          the collision check treats it as occupied.
 // Free     two resolutions. The fine tree gets the first fine_free_range_m of
@@ -42,10 +47,15 @@
 //          (kTreeDepth nodes and arrays): the rest is skipped (kBudgetFull),
 //          so the pool does not overflow whatever one scan would create. The
 //          coarse free map is taken from the budget first (1 bit per coarse
-//          cell of the window: ~120 KB for +-30 m x 16 m at 0.4 m). The window grows back once usage is below
-//          kLowWaterFraction. All of this runs allocation-free after
-//          construction (the PoolScope is taken inside each call).
+//          cell of the window: ~120 KB for +-30 m x 16 m at 0.4 m), with the
+//          NearCube (1 bit per voxel within fine_free_range_m: 30 KB). The
+//          window grows back once usage is below kLowWaterFraction. All of
+//          this runs allocation-free after construction (the PoolScope is
+//          taken inside each call).
 // Cost     insert_scan: see bench_local_map (docs: ms per 1081-point scan).
+//          An update that cannot change its leaf (clamped already, or an
+//          occupied leaf under a free ray) is skipped with its branch: ~60 %
+//          of a scan's free cells on the smoke mission (2181 of 5430 change).
 #pragma once
 
 #include <Eigen/Core>
@@ -81,6 +91,9 @@ struct LocalMapConfig {
   double z_below_m = 8.0;           // window below the vehicle
   double z_above_m = 8.0;           // and above it
   double shift_m = 5.0;             // recentre once the vehicle is this far from the centre
+  // Nodes an eviction deletes per call (recentre, then each insert_scan until
+  // it is done): a 5 m shift evicts ~10^5 nodes, 20-50 ms in one go.
+  std::size_t evict_nodes_per_call = 8192;
   double max_range_m = 30.0;        // returns beyond this are free rays only
   // Free space is kept at two resolutions (see "Free space" above):
   double free_range_m = 30.0;       // free rays (coarse map) are truncated at this length
@@ -176,6 +189,47 @@ class KeySet {
   std::size_t max_size_ = 0;
   std::uint64_t gen_ = 0;
   bool full_ = false;
+};
+
+// One bit per fine voxel of the cube of +-half_keys voxels around the scan
+// origin's voxel: the dedup set for the cells near the origin, where every
+// ray of a scan passes (the first fine_free_range_m of all 1081 rays fall in
+// a few thousand voxels). Cheaper than hashing them; cleared per scan.
+class NearCube {
+ public:
+  explicit NearCube(int half_keys) : half_(half_keys), side_(2 * half_keys) {
+    const auto n = static_cast<std::size_t>(side_) * static_cast<std::size_t>(side_) * static_cast<std::size_t>(side_);
+    bits_.assign(n / 64 + 1, 0);
+  }
+  void reset(const octomap::OcTreeKey& centre) {
+    std::fill(bits_.begin(), bits_.end(), 0);
+    for (int a = 0; a < 3; ++a) lo_[a] = static_cast<int>(centre[a]) - half_;
+  }
+  // Bit of key, or -1 outside the cube.
+  int bit_of(const octomap::OcTreeKey& k) const {
+    const int x = static_cast<int>(k[0]) - lo_[0];
+    const int y = static_cast<int>(k[1]) - lo_[1];
+    const int z = static_cast<int>(k[2]) - lo_[2];
+    if (static_cast<unsigned>(x) >= static_cast<unsigned>(side_) || static_cast<unsigned>(y) >= static_cast<unsigned>(side_) ||
+        static_cast<unsigned>(z) >= static_cast<unsigned>(side_))
+      return -1;
+    return (z * side_ + y) * side_ + x;
+  }
+  // Sets the bit; returns whether it was set before.
+  bool test_and_set(int bit) {
+    std::uint64_t& w = bits_[static_cast<std::size_t>(bit) >> 6];
+    const std::uint64_t m = std::uint64_t{1} << (bit & 63);
+    const bool was = (w & m) != 0;
+    w |= m;
+    return was;
+  }
+  std::size_t bytes() const { return bits_.size() * sizeof(std::uint64_t); }
+
+ private:
+  int half_;
+  int side_;
+  std::array<int, 3> lo_{};
+  std::vector<std::uint64_t> bits_;
 };
 
 // The coarse free map: one bit per coarse cell (set = observed free) over the
@@ -274,6 +328,19 @@ class LocalMap {
   void vertical_distances(const Eigen::Vector3d& origin_m, double max_range_m, double cone_half_angle_rad,
                           double floor_z_m, VerticalDistances& out) const;
 
+  // Folds the returns of a scan not yet inserted (those insert_scan() would
+  // mark occupied, window aside) into distances computed from the map before
+  // it: each return's voxel counts as an occupied leaf. The occupied
+  // distances are then never farther than if computed after the insert, and
+  // equal with the defaults (keep_occupied: free rays never lower an occupied
+  // cell; one hit makes a free cell occupied). The unknown distances stay as
+  // they were: the scan's free rays are not in yet, and without its returns a
+  // ray may march past them into unknown space, so they can only be nearer.
+  // This lets the limits go out before the slower insert. One key per return.
+  void add_pending_returns(const Eigen::Vector3d& scan_origin_m, std::span<const MapPoint> points,
+                           const Eigen::Vector3d& origin_m, double max_range_m, double cone_half_angle_rad,
+                           SectorDistances& sectors, VerticalDistances& vertical) const;
+
   const LocalMapConfig& config() const { return config_; }
   const Eigen::Vector3d& window_centre() const { return centre_; }
   double half_extent_m() const { return half_extent_; }
@@ -289,13 +356,19 @@ class LocalMap {
   // For readers (the collision check) that take a PoolScope for FCL's scratch.
   runtime::FixedPool& scratch_pool() const { return *pool_; }
   std::size_t node_count() const;
-  // Cost of the last eviction (ns) and nodes it removed.
+  // The last eviction: its cost so far (ns) and the nodes it removed so far.
   std::uint64_t last_evict_ns() const { return last_evict_ns_; }
   std::size_t last_evicted_nodes() const { return last_evicted_; }
+  // An eviction still has nodes outside the window to delete (they are
+  // ignored meanwhile: see "Window").
+  bool eviction_pending() const { return evict_pending_; }
+  // Deletes the rest of a pending eviction now (tests, tools).
+  void finish_eviction();
 
  private:
   octomap::point3d to_map(const Eigen::Vector3d& p) const;
   void evict_outside();
+  void continue_eviction();
   void update_inner_nodes();
   void insert_chunk(const octomap::point3d& o, std::span<const MapPoint> points, InsertStats& stats);
   void add_fine_segment(const octomap::point3d& a, const octomap::point3d& b, InsertStats& stats);
@@ -314,12 +387,14 @@ class LocalMap {
   double half_extent_ = 0;
   octomap::KeyRay ray_;
   detail::CoarseFreeGrid coarse_;
+  detail::NearCube near_;
   detail::KeySet endpoint_set_;
   detail::KeySet free_set_;
   std::vector<octomap::OcTreeKey> endpoints_;
   std::vector<octomap::OcTreeKey> free_cells_;
   std::vector<octomap::OcTreeKey> level_a_;
   std::vector<octomap::OcTreeKey> level_b_;
+  bool evict_pending_ = false;
   std::uint64_t last_evict_ns_ = 0;
   std::size_t last_evicted_ = 0;
 };

@@ -180,6 +180,13 @@ void VelocityLimitsModule::on_cloud(const msg::PointCloud& cloud) {
   }
   const auto& so = cloud.sensor_origin_m();
   const Eigen::Vector3d origin(so[0], so[1], so[2]);
+  newest_laser_sample_ns_ = std::max(newest_laser_sample_ns_, static_cast<TimeNs>(cloud.timestamp_sample()) + max_dt_ns);
+  // Limits first, from the map so far plus this scan's returns (the occupied
+  // distances are those of the map after the insert: LocalMap::
+  // add_pending_returns); the insert, the slow part, is then off the
+  // scan-to-limits path.
+  compute_distances(origin);
+  publish(now);
   map_->recentre(have_pose_ ? position_m_ : origin);
   const vl::InsertStats stats = map_->insert_scan(origin, points_);
   if (stats.status != last_insert_status_) {
@@ -201,15 +208,13 @@ void VelocityLimitsModule::on_cloud(const msg::PointCloud& cloud) {
     }
     last_insert_status_ = stats.status;
   }
-  newest_laser_sample_ns_ = std::max(newest_laser_sample_ns_, static_cast<TimeNs>(cloud.timestamp_sample()) + max_dt_ns);
-  compute_distances();
-  publish(now);
 }
 
-void VelocityLimitsModule::compute_distances() {
+void VelocityLimitsModule::compute_distances(const Eigen::Vector3d& scan_origin_m) {
   if (!have_pose_) return;
   map_->sector_distances(position_m_, range_m_, sectors_);
   map_->vertical_distances(position_m_, range_m_, cone_rad_, water_z_, vertical_);
+  map_->add_pending_returns(scan_origin_m, points_, position_m_, range_m_, cone_rad_, sectors_, vertical_);
   have_distances_ = true;
 }
 

@@ -64,7 +64,8 @@
 // Thread   kSafety.
 // Memory   budget 80 MiB. The LocalMap pool dominates: map_budget_mib
 //          (default 64 MiB) sliced per local_map.hpp: the coarse free grid
-//          first (1 bit per 0.4 m cell: ~120 KB), then 0.95 * rest / 41.6 B per
+//          (1 bit per 0.4 m cell: ~120 KB) and the near-origin dedup cube
+//          (1 bit per voxel of 62^3: 30 KB) first, then 0.95 * rest / 41.6 B per
 //          node (16-B node + 0.4 x 64-B children array) = ~1.53 M nodes; 5 %
 //          scratch for FCL. Then the subscription rings (2 clouds of 43,240
 //          points reserved, ~2.8 MB, plus CDR decode buffers), one MapPoint
@@ -72,14 +73,21 @@
 //          doubles) and the map's key sets. Measured: 77,410,825 bytes in
 //          configure (VelocityLimits.SteadyStateDoesNotAllocateAndStaysInBudget).
 //          Per scan: zero heap allocations over 400 scans after warm-up (same test).
-// Cost     scan in -> limits out (bench_velocity_limits, thread CPU on a loaded
-//          2-core machine): mean 4.7 ms, p50 4.3 ms, p99 8.4 ms per 1081-point
-//          scan - over the 5 ms p99 target. Profile (thread CPU, scratch
-//          timers in LocalMap; bench counters sector_* / vertical_*): insert_scan
-//          ~3.9 ms (ray keys + dedup ~1.4, coarse DDA marking ~0.9, updateNode
-//          ~1.1, inner nodes ~0.6), sector_distances ~0.8 ms (occupied
-//          branch-and-bound ~0.7, unknown rays ~0.25), vertical ~0.02 ms: the
-//          unknown-space rays are NOT the cost; the map insertion is.
+// Order    on each cloud the limits go out first: distances from the map so
+//          far plus the cloud's returns (LocalMap::add_pending_returns: the
+//          occupied distances equal those after the insert; the unknown ones
+//          get the cloud's free rays one publication later, so they can only
+//          be nearer), then the cloud is inserted. Timer publications reuse
+//          the last distances.
+// Cost     thread CPU per scan, deterministic replay of the bundled smoke
+//          mission (4059 scans, idle 2-core machine, 2026-12-24; timers in
+//          a scratch build): distances + publish p50 1.87 / p99 2.76 / max
+//          3.39 ms (the scan-to-limits path); then recentre p99 1.95 / max
+//          2.87 ms (evictions in 8192-node steps; one-shot they reached 47 ms)
+//          and insert_scan p50 5.61 / p99 11.16 / max 15.73 ms. The insert
+//          still delays the next scan when it is long: see docs/benchmarks.md
+//          "Timing on recorded data". bench_velocity_limits: to_limits p50
+//          1.55 / p99 2.36 ms, whole step p50 5.63 / p99 10.77 ms.
 #pragma once
 
 #include <array>
@@ -185,7 +193,9 @@ class VelocityLimitsModule final : public runtime::Module {
   void on_timer(TimeNs now_ns);
   // Updates the fail-safe causes at now_ns; reports new ones, clears when none.
   bool update_causes(TimeNs now_ns);
-  void compute_distances();  // from the map at the newest pose
+  // From the map at the newest pose, plus the returns of the scan in points_
+  // (not yet inserted) taken at scan_origin_m.
+  void compute_distances(const Eigen::Vector3d& scan_origin_m);
   void publish(TimeNs now_ns);
   void fail_safe_limits();
 

@@ -75,8 +75,13 @@ void BM_Recentre(benchmark::State& state) {
   for (auto _ : state) {
     shift += 5.1;
     f.map.recentre(f.position() + Vector3d(shift, 0, 0));
-    state.counters["evicted"] = static_cast<double>(f.map.last_evicted_nodes());
     state.PauseTiming();
+    // The recentre call deletes evict_nodes_per_call nodes; the rest would go
+    // in the next scans' inserts: here at once, to count the whole eviction.
+    state.counters["evicted_in_call"] = static_cast<double>(f.map.last_evicted_nodes());
+    f.map.finish_eviction();
+    state.counters["evicted_total"] = static_cast<double>(f.map.last_evicted_nodes());
+    state.counters["evict_total_us"] = static_cast<double>(f.map.last_evict_ns()) / 1e3;
     f.map.recentre(f.position(), true);
     for (int i = 0; i < 20; ++i) f.step();
     shift = 0;

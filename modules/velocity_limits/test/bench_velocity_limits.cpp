@@ -3,7 +3,9 @@
 // velocity_limits and obstacle_distance) in the replay scheduler, on the
 // analytic river world of scan_fixture.hpp (water, banks at +-15 m, trunks),
 // the vehicle flying at 3 m/s. Reports the thread CPU time per scan: mean
-// (Google Benchmark's cpu_time) and p50 / p99 / max over the iterations.
+// (Google Benchmark's cpu_time) and p50 / p99 / max over the iterations of
+// the whole step, and to_limits_*: from the step's start to the publication
+// of the limits (the module publishes them before it inserts the scan).
 #include <benchmark/benchmark.h>
 #include <time.h>
 
@@ -54,8 +56,11 @@ void BM_ScanToLimits(benchmark::State& state) {
     return std::make_pair(t, p);
   };
   for (int w = 0; w < 200; ++w) inputs(true);  // 5 s: the map is full around the vehicle
-  std::vector<double> ns, sector_ns, vertical_ns;
+  std::vector<double> ns, sector_ns, vertical_ns, to_limits_ns;
   ns.reserve(100000);
+  to_limits_ns.reserve(100000);
+  double step_start_ns = 0;
+  h.sink().on_limits = [&] { to_limits_ns.push_back(thread_cpu_ns() - step_start_ns); };
   sector_ns.reserve(100000);
   vertical_ns.reserve(100000);
   velocity_limits::SectorDistances sd;
@@ -65,6 +70,7 @@ void BM_ScanToLimits(benchmark::State& state) {
     const auto [t, p] = inputs(false);
     state.ResumeTiming();
     const double c0 = thread_cpu_ns();
+    step_start_ns = c0;
     h.send_prepared(t, p);
     ns.push_back(thread_cpu_ns() - c0);
     // The two distance queries again, alone (the same map and pose): their share of the above.
@@ -80,12 +86,17 @@ void BM_ScanToLimits(benchmark::State& state) {
   std::sort(ns.begin(), ns.end());
   std::sort(sector_ns.begin(), sector_ns.end());
   std::sort(vertical_ns.begin(), vertical_ns.end());
+  std::sort(to_limits_ns.begin(), to_limits_ns.end());
+  h.sink().on_limits = nullptr;
   const auto pct_of = [](const std::vector<double>& v, double q) { return v[static_cast<std::size_t>(q * static_cast<double>(v.size() - 1))] / 1e6; };
   const auto pct = [&](double q) { return pct_of(ns, q); };
   state.counters["sector_p50_ms"] = pct_of(sector_ns, 0.5);
   state.counters["sector_p99_ms"] = pct_of(sector_ns, 0.99);
   state.counters["vertical_p50_ms"] = pct_of(vertical_ns, 0.5);
   state.counters["vertical_p99_ms"] = pct_of(vertical_ns, 0.99);
+  state.counters["to_limits_p50_ms"] = pct_of(to_limits_ns, 0.5);
+  state.counters["to_limits_p99_ms"] = pct_of(to_limits_ns, 0.99);
+  state.counters["to_limits_max_ms"] = pct_of(to_limits_ns, 1.0);
   state.counters["p50_ms"] = pct(0.5);
   state.counters["p99_ms"] = pct(0.99);
   state.counters["max_ms"] = pct(1.0);

@@ -115,8 +115,58 @@ TEST(LocalMap, RecentreEvictsOutsideTheWindowWithoutLeaks) {
   EXPECT_EQ(map.state({0.5, 0.05, 0.05}), CellState::kUnknown);  // now outside the window
   expect_pool_matches_tree(map);
   map.recentre({200, 0, 0});
+  // Nothing is left inside, more than one call's budget is outside: the
+  // eviction goes on over the next calls, the tree consistent meanwhile.
+  EXPECT_TRUE(map.eviction_pending());
+  EXPECT_EQ(map.state({0.5, 0.05, 0.05}), CellState::kUnknown);
+  expect_pool_matches_tree(map);
+  map.finish_eviction();
+  EXPECT_FALSE(map.eviction_pending());
   EXPECT_EQ(map.node_count(), 0u);
   expect_pool_matches_tree(map);
+}
+
+// An eviction spread over many scans ends in the map a one-shot eviction
+// gives, and meanwhile the occupied distances are never farther.
+TEST(LocalMap, EvictionInStepsEndsWhereOneShotEvictionDoes) {
+  LocalMapConfig one_shot = small_config();
+  one_shot.evict_nodes_per_call = std::size_t{1} << 40;
+  LocalMapConfig steps = small_config();
+  steps.evict_nodes_per_call = 100;
+  LocalMap a(one_shot);
+  LocalMap b(steps);
+  test::World world;
+  std::vector<MapPoint> scan;
+  std::size_t pending_scans = 0;
+  for (int i = 0; i < 200; ++i) {  // 20 m: four shifts of the window
+    const Vector3d o(0.1 * i, 0, 0.05);
+    test::make_scan(world, o, i * M_PI / 40, scan);
+    for (LocalMap* m : {&a, &b}) {
+      m->recentre(o);
+      m->insert_scan(o, scan);
+    }
+    ASSERT_FALSE(a.eviction_pending());
+    if (b.eviction_pending()) {
+      ++pending_scans;
+      expect_pool_matches_tree(b);
+    }
+    SectorDistances sa;
+    SectorDistances sb;
+    a.sector_distances(o, 30.0, sa);
+    b.sector_distances(o, 30.0, sb);
+    for (std::size_t s = 0; s < kSectorCount; ++s) {
+      ASSERT_LE(sb.occupied_m[s], sa.occupied_m[s]) << "scan " << i;
+      ASSERT_EQ(sb.unknown_m[s], sa.unknown_m[s]) << "scan " << i;  // the window bounds both
+    }
+  }
+  EXPECT_GT(pending_scans, 3u);  // the budget did split evictions
+  b.finish_eviction();
+  EXPECT_EQ(b.node_count(), a.node_count());
+  for (double x = -5; x < 45; x += 0.35)
+    for (double y = -16; y < 16; y += 0.45) {
+      const Vector3d p(x, y, 0.05);
+      ASSERT_EQ(a.state(p), b.state(p)) << x << " " << y;
+    }
 }
 
 TEST(LocalMap, SteadyStateInsertAndQueriesDoNotTouchTheHeap) {
@@ -185,6 +235,64 @@ TEST(LocalMap, SectorDistancesSeeTheWallAndTheUnknown) {
   EXPECT_NEAR(s.occupied_m[kSectorCount - 1], 8.0, 0.2);
   EXPECT_FLOAT_EQ(s.occupied_m[36], 30.0f);  // behind: nothing seen
   EXPECT_LT(s.unknown_m[36], 0.2f);
+}
+
+// The limits go out before the scan is inserted (VelocityLimitsModule::
+// on_cloud): the map so far plus the scan's returns must give the occupied
+// distances of the map after the insert, and unknown distances no farther.
+TEST(LocalMap, PendingReturnsGiveTheOccupiedDistancesOfTheInsertedScan) {
+  LocalMap map(small_config());
+  test::World world;
+  std::vector<MapPoint> scan;
+  const double cone_rad = 0.3;
+  const double floor_z = world.water_z;
+  std::size_t checked = 0;
+  std::size_t nearer_unknown = 0;
+  for (int i = 0; i < 120; ++i) {  // 3 sweeps while moving 12 m (the window moves twice)
+    const Vector3d o(0.1 * i, 0.02 * i, 0.05);
+    test::make_scan(world, o, i * M_PI / 40, scan);
+    if (i > 0) {
+      SectorDistances before;
+      VerticalDistances vbefore;
+      map.sector_distances(o, 30.0, before);
+      map.vertical_distances(o, 30.0, cone_rad, floor_z, vbefore);
+      map.add_pending_returns(o, scan, o, 30.0, cone_rad, before, vbefore);
+      map.recentre(o);
+      map.insert_scan(o, scan);
+      SectorDistances after;
+      VerticalDistances vafter;
+      map.sector_distances(o, 30.0, after);
+      map.vertical_distances(o, 30.0, cone_rad, floor_z, vafter);
+      for (std::size_t s = 0; s < kSectorCount; ++s) {
+        ASSERT_EQ(before.occupied_m[s], after.occupied_m[s]) << "scan " << i << " sector " << s;
+        ASSERT_LE(before.unknown_m[s], after.unknown_m[s]) << "scan " << i << " sector " << s;
+        nearer_unknown += before.unknown_m[s] < after.unknown_m[s] ? 1 : 0;
+        ++checked;
+      }
+      ASSERT_EQ(vbefore.up_occupied_m, vafter.up_occupied_m);
+      ASSERT_EQ(vbefore.down_occupied_m, vafter.down_occupied_m);
+    } else {
+      map.recentre(o);
+      map.insert_scan(o, scan);
+    }
+  }
+  EXPECT_EQ(checked, 119u * kSectorCount);
+  // Not vacuous: the scan's free rays do reach the unknown distances later.
+  EXPECT_GT(nearer_unknown, 0u);
+  // And the occupied distances do come from the pending returns: without
+  // them the first scan's trunks would be missing.
+  LocalMap fresh(small_config());
+  test::make_scan(world, {0, 0, 0.05}, 0.0, scan);
+  fresh.recentre({0, 0, 0.05});
+  SectorDistances none;
+  VerticalDistances vnone;
+  fresh.sector_distances({0, 0, 0.05}, 30.0, none);
+  fresh.vertical_distances({0, 0, 0.05}, 30.0, cone_rad, floor_z, vnone);
+  const SectorDistances empty = none;
+  fresh.add_pending_returns({0, 0, 0.05}, scan, {0, 0, 0.05}, 30.0, cone_rad, none, vnone);
+  std::size_t folded = 0;
+  for (std::size_t s = 0; s < kSectorCount; ++s) folded += none.occupied_m[s] < empty.occupied_m[s] ? 1 : 0;
+  EXPECT_GT(folded, 10u);
 }
 
 TEST(LocalMap, CoarseFreeSpaceReachesTheFreeRangeFineOnlyNearby) {

@@ -33,7 +33,9 @@ struct Sink final : runtime::OutputSink {
   std::vector<msg::CollisionAnswer> answers;
   msg::ObstacleDistance distance;
   bool keep = true;
+  std::function<void()> on_limits;  // called at each velocity_limits publication (benchmarks time it)
   void on_output(const msgs::TopicInfo& topic, const void* m, std::span<const std::byte>) override {
+    if (on_limits && topic.id == msgs::TopicId::velocity_limits) on_limits();
     if (!keep) return;
     if (topic.id == msgs::TopicId::velocity_limits) {
       limits.push_back(*static_cast<const msg::VelocityLimits*>(m));
