@@ -186,6 +186,43 @@ class MapTree final : public octomap::OcTree {
     OcTree::updateNodeLogOdds(node, update);
   }
 
+  // OctoMap's search(key, depth) (the node at that depth on the key's path,
+  // or the pruned leaf above it, or null), walking the children arrays
+  // directly: it runs ~8000 times per scan, and OctoMap's spends most of its
+  // ~285 instructions on per-level index arithmetic.
+  octomap::OcTreeNode* find(const octomap::OcTreeKey& key, unsigned depth = kTreeDepth) const {
+    octomap::OcTreeNode* n = root;
+    if (n == nullptr) return nullptr;
+    for (unsigned d = 0; d < depth; ++d) {
+      octomap::AbstractOcTreeNode** ch = ChildrenAccess::of(n);
+      if (ch == nullptr) return n;  // pruned: this leaf covers the key
+      const unsigned bit = kTreeDepth - 1 - d;
+      const unsigned pos = ((key[0] >> bit) & 1u) | (((key[1] >> bit) & 1u) << 1) | (((key[2] >> bit) & 1u) << 2);
+      if (ch[pos] == nullptr) {
+        for (int i = 0; i < 8; ++i)
+          if (ch[i] != nullptr) return nullptr;
+        return n;  // an array with no child: OctoMap reads it as a leaf too
+      }
+      n = static_cast<octomap::OcTreeNode*>(ch[pos]);
+    }
+    return n;
+  }
+  octomap::OcTreeNode* find(const octomap::point3d& p) const {
+    octomap::OcTreeKey key;
+    return coordToKeyChecked(p, key) ? find(key) : nullptr;
+  }
+  // updateNode(key, hit, lazy) without its early-exit search (the caller has
+  // just done that one).
+  void update_leaf(const octomap::OcTreeKey& key, bool hit) {
+    bool created_root = false;
+    if (root == nullptr) {
+      root = new octomap::OcTreeNode();
+      ++tree_size;
+      created_root = true;
+    }
+    updateNodeRecurs(root, created_root, key, 0, hit ? prob_hit_log : prob_miss_log, true);
+  }
+
   // Removes nodes whose cube is not inside [lo, hi) (map frame), deleting at
   // most about max_nodes (a node whose children are all gone always goes
   // too, so that no childless inner node is left to read as a pruned leaf).
@@ -473,9 +510,36 @@ InsertStats LocalMap::insert_scan(const Eigen::Vector3d& origin_m, std::span<con
   return stats;
 }
 
+// The voxels the segment a -> b crosses, b's own voxel excluded (as
+// OctoMap's computeRayKeys, whose key ray and per-key bookkeeping cost about
+// as much as the traversal): Amanatides-Woo in key space, t in [0, 1] along
+// the segment, each new voxel deduplicated (near cube, else the key sets).
 void LocalMap::add_fine_segment(const octomap::point3d& a, const octomap::point3d& b, InsertStats& stats) {
-  if (free_cells_.size() >= config_.max_free_voxels_per_insert || !tree_->computeRayKeys(a, b, ray_)) return;
-  for (const octomap::OcTreeKey& key : ray_) {
+  if (free_cells_.size() >= config_.max_free_voxels_per_insert) return;
+  octomap::OcTreeKey key;
+  octomap::OcTreeKey end;
+  if (!tree_->coordToKeyChecked(a, key) || !tree_->coordToKeyChecked(b, end) || key == end) return;
+  const double res = config_.resolution_m;
+  std::array<int, 3> step{};
+  std::array<double, 3> t_max{};
+  std::array<double, 3> t_delta{};
+  int steps_left = 0;  // voxels between the two: the traversal never takes more
+  for (int i = 0; i < 3; ++i) {
+    const double d = static_cast<double>(b(i)) - static_cast<double>(a(i));
+    steps_left += std::abs(static_cast<int>(end[i]) - static_cast<int>(key[i]));
+    if (d > 0) {
+      step[i] = 1;
+      t_max[i] = ((static_cast<double>(key[i]) - kKeyCentre + 1) * res - a(i)) / d;
+      t_delta[i] = res / d;
+    } else if (d < 0) {
+      step[i] = -1;
+      t_max[i] = ((static_cast<double>(key[i]) - kKeyCentre) * res - a(i)) / d;
+      t_delta[i] = -res / d;
+    } else {
+      t_max[i] = t_delta[i] = std::numeric_limits<double>::infinity();
+    }
+  }
+  for (;;) {
     const int near = near_.bit_of(key);
     if (near >= 0 ? !near_.test_and_set(near) : (!endpoint_set_.contains(pack(key)) && free_set_.insert(pack(key)))) {
       free_cells_.push_back(key);
@@ -484,6 +548,13 @@ void LocalMap::add_fine_segment(const octomap::point3d& a, const octomap::point3
         return;
       }
     }
+    int ax = 0;
+    if (t_max[1] < t_max[ax]) ax = 1;
+    if (t_max[2] < t_max[ax]) ax = 2;
+    if (t_max[ax] > 1.0 || steps_left-- <= 0) return;
+    key[ax] = static_cast<octomap::key_type>(static_cast<int>(key[ax]) + step[ax]);
+    t_max[ax] += t_delta[ax];
+    if (key == end) return;
   }
 }
 
@@ -558,7 +629,7 @@ void LocalMap::insert_chunk(const octomap::point3d& o, std::span<const MapPoint>
   const float clamp_max = tree_->getClampingThresMaxLog();
   const float occupied = tree_->getOccupancyThresLog();
   const auto no_op = [&](const octomap::OcTreeKey& key, bool hit) {
-    const octomap::OcTreeNode* leaf = tree_->search(key);
+    const octomap::OcTreeNode* leaf = tree_->find(key);
     if (leaf == nullptr) return false;
     const float l = leaf->getLogOdds();
     return hit ? l >= clamp_max : (l <= clamp_min || (config_.keep_occupied && l > occupied));
@@ -570,7 +641,7 @@ void LocalMap::insert_chunk(const octomap::point3d& o, std::span<const MapPoint>
     if (!pool_headroom()) break;
     ++applied_endpoints;
     if (no_op(key, true)) continue;
-    tree_->updateNode(key, true, true);
+    tree_->update_leaf(key, true);
     endpoints_[changed_endpoints++] = key;
   }
   std::size_t changed_free = 0;
@@ -579,7 +650,7 @@ void LocalMap::insert_chunk(const octomap::point3d& o, std::span<const MapPoint>
       if (!pool_headroom()) break;
       ++applied_free;
       if (no_op(key, false)) continue;
-      tree_->updateNode(key, false, true);
+      tree_->update_leaf(key, false);
       free_cells_[changed_free++] = key;
     }
   }
@@ -611,7 +682,7 @@ void LocalMap::update_inner_nodes() {
       if (free_set_.insert(pack(parent))) level_b_.push_back(parent);
     }
     for (const octomap::OcTreeKey& k : level_b_) {
-      octomap::OcTreeNode* node = tree_->search(k, depth);
+      octomap::OcTreeNode* node = tree_->find(k, depth);
       if (node == nullptr || !tree_->nodeHasChildren(node)) continue;
       if (!tree_->pruneNode(node)) node->updateOccupancyChildren();
     }
@@ -640,7 +711,7 @@ void LocalMap::commit() {
 
 CellState LocalMap::fine_state(const Eigen::Vector3d& point_m) const {
   if (!anchored_ || !in_window(point_m)) return CellState::kUnknown;
-  const octomap::OcTreeNode* node = tree_->search(to_map(point_m));
+  const octomap::OcTreeNode* node = tree_->find(to_map(point_m));
   if (node == nullptr) return CellState::kUnknown;
   return tree_->isNodeOccupied(node) ? CellState::kOccupied : CellState::kFree;
 }
@@ -837,7 +908,7 @@ void LocalMap::sector_distances(const Eigen::Vector3d& origin_m, double max_rang
         if (!coarse_.free(c)) {
           for (double t = t_in + 0.5 * std::min(res, t_out - t_in); t < t_out; t += res) {
             const Eigen::Vector3d p = o + t * d;
-            const octomap::OcTreeNode* node = tree_->search(static_cast<float>(p.x()), static_cast<float>(p.y()), static_cast<float>(p.z()));
+            const octomap::OcTreeNode* node = tree_->find(octomap::point3d(static_cast<float>(p.x()), static_cast<float>(p.y()), static_cast<float>(p.z())));
             if (node == nullptr) {
               unknown = std::min(unknown, std::max(0.0, t - 0.5 * res));
               done = true;
@@ -928,7 +999,7 @@ struct ConeSearch {
 // Nearest unknown point along o + t d (map frame) before t_stop_m, or
 // unknown_end_m (the window edge when nearer than the range, else the range)
 // when every sample up to t_stop_m is known. Stops at the first occupied voxel.
-double march_unknown(const octomap::OcTree& tree, const detail::CoarseFreeGrid& coarse, double res,
+double march_unknown(const detail::MapTree& tree, const detail::CoarseFreeGrid& coarse, double res,
                      const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t_stop_m, double unknown_end_m) {
   const double cell = coarse.cell_m();
   const Eigen::Vector3d a = o / cell;
@@ -954,7 +1025,7 @@ double march_unknown(const octomap::OcTree& tree, const detail::CoarseFreeGrid& 
     if (!coarse.free(c)) {
       for (double t = t_in + 0.5 * std::min(res, t_out - t_in); t < t_out; t += res) {
         const Eigen::Vector3d p = o + t * d;
-        const octomap::OcTreeNode* node = tree.search(static_cast<float>(p.x()), static_cast<float>(p.y()), static_cast<float>(p.z()));
+        const octomap::OcTreeNode* node = tree.find(octomap::point3d(static_cast<float>(p.x()), static_cast<float>(p.y()), static_cast<float>(p.z())));
         if (node == nullptr) return std::max(0.0, t - 0.5 * res);
         if (tree.isNodeOccupied(node)) return unknown_end_m;  // blocked: beyond does not count
       }

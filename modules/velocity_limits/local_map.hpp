@@ -385,7 +385,6 @@ class LocalMap {
   Eigen::Vector3d centre_ = Eigen::Vector3d::Zero();
   bool anchored_ = false;
   double half_extent_ = 0;
-  octomap::KeyRay ray_;
   detail::CoarseFreeGrid coarse_;
   detail::NearCube near_;
   detail::KeySet endpoint_set_;

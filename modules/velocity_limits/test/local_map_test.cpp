@@ -2,6 +2,8 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cmath>
 #include <vector>
 
 #include "modules/velocity_limits/test/scan_fixture.hpp"
@@ -44,6 +46,50 @@ TEST(LocalMap, ReturnIsOccupiedRayIsFreeBeyondIsUnknown) {
   EXPECT_EQ(map.state({6.0, 0.05, 0.05}), CellState::kUnknown);
   EXPECT_EQ(map.state({2.5, 3.0, 0.05}), CellState::kUnknown);
   expect_pool_matches_tree(map);
+}
+
+// The fine free cells of a ray are exactly the voxels its segment crosses
+// (brute force: the segment sampled every 0.05 mm), the return's own voxel
+// occupied, and no neighbour of them touched.
+TEST(LocalMap, FineFreeCellsAreTheVoxelsTheRayCrosses) {
+  LocalMapConfig c = small_config();
+  c.fine_free_range_m = 3.0;  // the whole ray below is in the fine tree
+  for (const Vector3d& end : {Vector3d(2.03, 1.51, 0.74), Vector3d(-1.27, 2.11, -0.93), Vector3d(0.35, -0.02, 2.41)}) {
+    LocalMap map(c);
+    map.recentre({0, 0, 0});  // the anchor: voxel faces at multiples of 0.1 m
+    const Vector3d o(0.012, 0.047, 0.031);  // inside a voxel, not on a face (a ray from a corner touches neighbours at a point)
+    std::vector<MapPoint> pts = {{static_cast<float>(end.x()), static_cast<float>(end.y()), static_cast<float>(end.z()), PointKind::kReturn}};
+    map.insert_scan(o, pts);
+    const double res = c.resolution_m;
+    const auto voxel = [&](const Vector3d& p) {
+      const Vector3d m = p - map.anchor();
+      return Eigen::Vector3i(static_cast<int>(std::floor(m.x() / res)), static_cast<int>(std::floor(m.y() / res)),
+                             static_cast<int>(std::floor(m.z() / res)));
+    };
+    const auto centre = [&](const Eigen::Vector3i& v) { return map.anchor() + (v.cast<double>() + Eigen::Vector3d::Constant(0.5)) * res; };
+    std::vector<Eigen::Vector3i> crossed;
+    const int samples = static_cast<int>((end - o).norm() / 5e-5);
+    for (int i = 0; i <= samples; ++i) {
+      const Eigen::Vector3i v = voxel(o + (end - o) * (static_cast<double>(i) / samples));
+      if (crossed.empty() || crossed.back() != v) crossed.push_back(v);
+    }
+    const Eigen::Vector3i end_voxel = voxel(end);
+    for (const Eigen::Vector3i& v : crossed) {
+      EXPECT_EQ(map.fine_state(centre(v)), v == end_voxel ? CellState::kOccupied : CellState::kFree) << v.transpose();
+    }
+    std::size_t neighbours = 0;
+    for (const Eigen::Vector3i& v : crossed)
+      for (int dx = -1; dx <= 1; ++dx)
+        for (int dy = -1; dy <= 1; ++dy)
+          for (int dz = -1; dz <= 1; ++dz) {
+            const Eigen::Vector3i n = v + Eigen::Vector3i(dx, dy, dz);
+            if (std::find(crossed.begin(), crossed.end(), n) != crossed.end()) continue;
+            ++neighbours;
+            EXPECT_EQ(map.fine_state(centre(n)), CellState::kUnknown) << n.transpose();
+          }
+    EXPECT_GT(crossed.size(), 25u);
+    EXPECT_GT(neighbours, 100u);
+  }
 }
 
 TEST(LocalMap, WaterAndNoReturnOnlyClear) {
