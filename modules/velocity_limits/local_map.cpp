@@ -1,7 +1,6 @@
 #include "modules/velocity_limits/local_map.hpp"
 
 #include <algorithm>
-#include <chrono>
 #include <cmath>
 #include <limits>
 
@@ -429,19 +428,16 @@ void LocalMap::evict_outside() {
   update_coarse_box();  // the coarse ring is addressed by the window: it moves at once
   evict_pending_ = true;
   last_evicted_ = 0;
-  last_evict_ns_ = 0;
   continue_eviction();
 }
 
 void LocalMap::continue_eviction() {
   if (!evict_pending_) return;
-  const auto t0 = std::chrono::steady_clock::now();
   const Eigen::Vector3d lo = window_min() - anchor_;
   const Eigen::Vector3d hi = window_max() - anchor_;
   evict_pending_ = !tree_->evict_outside(octomap::point3d(static_cast<float>(lo.x()), static_cast<float>(lo.y()), static_cast<float>(lo.z())),
                                          octomap::point3d(static_cast<float>(hi.x()), static_cast<float>(hi.y()), static_cast<float>(hi.z())),
                                          config_.evict_nodes_per_call, last_evicted_);
-  last_evict_ns_ += static_cast<std::uint64_t>(std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::steady_clock::now() - t0).count());
 }
 
 void LocalMap::finish_eviction() {
@@ -797,15 +793,18 @@ struct SectorSearch {
     sector_span(lo, hi, first, count);
     return true;
   }
-  // An occupied voxel [lo, hi) at distance dist from the origin.
-  void add_voxel(const Eigen::Vector3d& lo, const Eigen::Vector3d& hi, double dist) {
-    int first = 0;
-    int count = 0;
-    if (dist >= range || !sectors_of(lo, hi, first, count)) return;
+  // Sectors [first, first + count) have an occupied voxel at dist.
+  void mark(int first, int count, double dist) {
     for (int k = 0; k < count; ++k) {
       float& b = (*best)[(first + k) % kSectorCount];
       b = std::min(b, static_cast<float>(dist));
     }
+  }
+  // An occupied voxel [lo, hi) at distance dist from the origin.
+  void add_voxel(const Eigen::Vector3d& lo, const Eigen::Vector3d& hi, double dist) {
+    int first = 0;
+    int count = 0;
+    if (dist < range && sectors_of(lo, hi, first, count)) mark(first, count, dist);
   }
   void visit(const octomap::OcTreeNode* node, const std::array<unsigned, 3>& k0, unsigned span, double dist) {
     if (node->getLogOdds() <= tree->getOccupancyThresLog()) return;  // no occupied leaf below
@@ -819,10 +818,7 @@ struct SectorSearch {
     for (int k = 0; k < count; ++k) worst = std::max(worst, (*best)[(first + k) % kSectorCount]);
     if (dist >= worst) return;
     if (!tree->nodeHasChildren(node)) {
-      for (int k = 0; k < count; ++k) {
-        float& b = (*best)[(first + k) % kSectorCount];
-        b = std::min(b, static_cast<float>(dist));
-      }
+      mark(first, count, dist);
       return;
     }
     const unsigned half = span / 2;

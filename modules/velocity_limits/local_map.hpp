@@ -55,7 +55,8 @@
 // Cost     insert_scan: see bench_local_map (docs: ms per 1081-point scan).
 //          An update that cannot change its leaf (clamped already, or an
 //          occupied leaf under a free ray) is skipped with its branch: ~60 %
-//          of a scan's free cells on the smoke mission (2181 of 5430 change).
+//          of a scan's free cells on the smoke mission (2181 of 5430 change;
+//          counted once in a scratch build, 2026-12-24).
 #pragma once
 
 #include <Eigen/Core>
@@ -248,10 +249,6 @@ class CoarseFreeGrid {
     const std::size_t i = index(c);
     return (bits_[i >> 6] >> (i & 63)) & 1u;
   }
-  void set_free(const Eigen::Vector3i& c) {
-    const std::size_t i = index(c);
-    bits_[i >> 6] |= std::uint64_t{1} << (i & 63);
-  }
   Eigen::Vector3i cell_of(const Eigen::Vector3d& map_m) const {
     return {static_cast<int>(std::floor(map_m.x() / cell_)), static_cast<int>(std::floor(map_m.y() / cell_)),
             static_cast<int>(std::floor(map_m.z() / cell_))};
@@ -356,8 +353,7 @@ class LocalMap {
   // For readers (the collision check) that take a PoolScope for FCL's scratch.
   runtime::FixedPool& scratch_pool() const { return *pool_; }
   std::size_t node_count() const;
-  // The last eviction: its cost so far (ns) and the nodes it removed so far.
-  std::uint64_t last_evict_ns() const { return last_evict_ns_; }
+  // The nodes the last eviction removed so far.
   std::size_t last_evicted_nodes() const { return last_evicted_; }
   // An eviction still has nodes outside the window to delete (they are
   // ignored meanwhile: see "Window").
@@ -394,7 +390,6 @@ class LocalMap {
   std::vector<octomap::OcTreeKey> level_a_;
   std::vector<octomap::OcTreeKey> level_b_;
   bool evict_pending_ = false;
-  std::uint64_t last_evict_ns_ = 0;
   std::size_t last_evicted_ = 0;
 };
 

@@ -2,6 +2,8 @@
 // a core at 43 240 points/s), the 72-sector distances, collision queries.
 #include <benchmark/benchmark.h>
 
+#include <chrono>
+
 #include <vector>
 
 #include "modules/velocity_limits/collision.hpp"
@@ -62,7 +64,6 @@ void BM_InsertScan(benchmark::State& state) {
   state.counters["nodes"] = static_cast<double>(f.map.node_count());
   state.counters["arrays_per_node"] = static_cast<double>(f.map.pool().in_use(2)) / static_cast<double>(f.map.pool().in_use(0));
   state.counters["coarse_kb"] = static_cast<double>(f.map.coarse().bytes()) / 1024.0;
-  state.counters["evict_us"] = static_cast<double>(f.map.last_evict_ns()) / 1e3;
 }
 BENCHMARK(BM_InsertScan)
     ->Args({4, 1})->Args({8, 1})->Args({8, 2})->Args({12, 2})->Args({15, 4})->Args({30, 1})->Args({30, 4})->Args({30, 8})
@@ -79,9 +80,10 @@ void BM_Recentre(benchmark::State& state) {
     // The recentre call deletes evict_nodes_per_call nodes; the rest would go
     // in the next scans' inserts: here at once, to count the whole eviction.
     state.counters["evicted_in_call"] = static_cast<double>(f.map.last_evicted_nodes());
+    const auto t0 = std::chrono::steady_clock::now();
     f.map.finish_eviction();
+    state.counters["evict_rest_us"] = std::chrono::duration<double, std::micro>(std::chrono::steady_clock::now() - t0).count();
     state.counters["evicted_total"] = static_cast<double>(f.map.last_evicted_nodes());
-    state.counters["evict_total_us"] = static_cast<double>(f.map.last_evict_ns()) / 1e3;
     f.map.recentre(f.position(), true);
     for (int i = 0; i < 20; ++i) f.step();
     shift = 0;
