@@ -23,7 +23,7 @@ rivermap_library(rivermap_runtime
   SOURCES runtime/replay_scheduler.cpp runtime/health_state.cpp runtime/configure_module.cpp
           runtime/insn_marker.cpp
   DEPS rivermap_msgs rivermap_config rivermap_clock)
-rivermap_library(rivermap_record SOURCES record/recording.cpp DEPS rivermap_mcap rivermap_runtime)
+rivermap_library(rivermap_record SOURCES record/recording.cpp record/read_ahead.cpp DEPS rivermap_mcap rivermap_runtime)
 add_subdirectory(dds)
 add_subdirectory(flight)
 
@@ -33,4 +33,5 @@ if(RIVERMAP_BUILD_TESTS)
                 runtime/test/latency_histogram_test.cpp DEPS rivermap_runtime)
   rivermap_test(fixed_pool_test THREADED SOURCES runtime/test/fixed_pool_test.cpp DEPS rivermap_runtime)
   rivermap_test(record_test SOURCES record/test/recording_test.cpp DEPS rivermap_record)
+  rivermap_test(read_ahead_test THREADED SOURCES record/test/read_ahead_test.cpp DEPS rivermap_record)
 endif()

@@ -411,6 +411,14 @@ Status RecordingFeed::prepare(dds::Participant& participant, const std::vector<m
     codec.reserve(scratch_[static_cast<std::size_t>(id)]);
     if (Status st = participant.ensure_writer(id); !st) return st;
   }
+  // The file is read and its chunks decompressed ahead, on a thread at this
+  // thread's normal priority, from now on (the ring, allocated and locked
+  // here, is full when the clock starts): an image chunk's decompression in
+  // the player made the next laser scan late, up to 12.9 ms on the smoke
+  // mission.
+  std::array<bool, msgs::kTopicCount> keep{};
+  for (std::size_t i = 0; i < scratch_.size(); ++i) keep[i] = scratch_[i] != nullptr;
+  ahead_ = std::make_unique<record::ReadAheadInput>(input_, keep);
   return Status::ok();
 }
 
@@ -420,17 +428,14 @@ Status RecordingFeed::pump(dds::Participant& participant, const SteadyClock& clo
   runtime::InputSource::Item item{};
   TimeNs next_progress = 0;
   Status run_status;
-  // The player stands in for the drivers, at their priority: reading and
-  // decoding too (at normal priority the module threads starved it and it
-  // fell up to 83 ms behind; decoding a chunk costs the safety thread a few
-  // milliseconds now and then, as a camera driver's frame copies would).
+  if (ahead_ == nullptr) return Status(ErrorCode::kInternal, "recording feed: pump() before prepare()");
+  record::ReadAheadInput& ahead = *ahead_;
+  // The player stands in for the drivers, at their priority: it takes the
+  // messages read ahead (prepare()), deserializes them (a camera driver's
+  // frame copy) and publishes.
   const bool driver_priority = flight::enter_driver_priority();
-  while (!stop_.load() && input_.next(item)) {
+  while (!stop_.load() && ahead.next(item)) {
     void* msg = scratch_[static_cast<std::size_t>(item.topic)];
-    if (msg == nullptr) {
-      ++r.inputs_skipped;
-      continue;
-    }
     const msgs::TopicInfo& info = msgs::topic_info(item.topic);
     if (Status st = info.codec->deserialize(item.cdr, msg); !st) {
       ++r.inputs_corrupt;
@@ -449,7 +454,9 @@ Status RecordingFeed::pump(dds::Participant& participant, const SteadyClock& clo
     }
   }
   if (driver_priority) flight::leave_driver_priority();
-  if (Status st = input_.status(); !st) run_status = st;
+  ahead.finish();
+  r.inputs_skipped += ahead.skipped();
+  if (Status st = ahead.status(); !st) run_status = st;
   if (show_progress_) std::fputs("\n", stderr);
   return run_status;
 }

@@ -19,6 +19,7 @@
 #include "platform/dds/dds.hpp"
 #include "platform/flight/flight_runtime.hpp"
 #include "platform/mcap/mcap.hpp"
+#include "platform/record/read_ahead.hpp"
 #include "platform/record/recording.hpp"
 #include "platform/runtime/health_state.hpp"
 #include "platform/runtime/module.hpp"
@@ -123,6 +124,7 @@ class RecordingFeed final : public FlightFeed {
   bool show_progress_;
   std::vector<msgs::TopicId> only_;
   std::array<void*, msgs::kTopicCount> scratch_{};
+  std::unique_ptr<record::ReadAheadInput> ahead_;  // from prepare()
   std::atomic<bool> stop_{false};
 };
 
