@@ -106,70 +106,84 @@ void CoarseFreeGrid::set_box(const Eigen::Vector3i& lo, const Eigen::Vector3i& h
   for (int a = 0; a < 3; ++a) lo_mod_(a) = ((lo(a) % n_(a)) + n_(a)) % n_(a);
 }
 
-// Amanatides-Woo traversal in cell units, clipped to the box. The ring index
-// is stepped with the cell instead of recomputed (three divisions' worth per
-// cell otherwise): this loop runs ~50k times per scan.
+CoarseFreeGrid::Walk::Walk(const CoarseFreeGrid& grid, const Eigen::Vector3d& a, const Eigen::Vector3d& d,
+                           double t_scale, double min_component)
+    : grid_(grid) {
+  for (int i = 0; i < 3; ++i) {
+    c_[i] = static_cast<int>(std::floor(a(i)));
+    if (d(i) > min_component) {
+      step_[i] = 1, t_delta_[i] = t_scale / d(i), t_max_[i] = (c_[i] + 1 - a(i)) * t_scale / d(i);
+    } else if (d(i) < -min_component) {
+      step_[i] = -1, t_delta_[i] = -t_scale / d(i), t_max_[i] = (c_[i] - a(i)) * t_scale / d(i);
+    } else {
+      step_[i] = 0, t_delta_[i] = std::numeric_limits<double>::infinity(),
+      t_max_[i] = std::numeric_limits<double>::infinity();
+    }
+  }
+  if (t_max_[1] < t_max_[ax_]) ax_ = 1;
+  if (t_max_[2] < t_max_[ax_]) ax_ = 2;
+  inside_ = tracked_ = grid.in_box({c_[0], c_[1], c_[2]});
+  if (!tracked_) return;
+  // Ring coordinates and strides of index(): i = (m2 * n1 + m1) * n0 + m0.
+  stride_ = {1, grid.n_.x(), static_cast<std::ptrdiff_t>(grid.n_.x()) * grid.n_.y()};
+  for (int i = 0; i < 3; ++i) {
+    m_[i] = c_[i] - grid.lo_(i) + grid.lo_mod_(i);
+    if (m_[i] >= grid.n_(i)) m_[i] -= grid.n_(i);
+    idx_ += m_[i] * stride_[i];
+  }
+}
+
+bool CoarseFreeGrid::Walk::free() const {
+  if (!tracked_) return grid_.free({c_[0], c_[1], c_[2]});
+  if (!inside_) return false;
+  const auto u = static_cast<std::size_t>(idx_);
+  return (grid_.bits_[u >> 6] >> (u & 63)) & 1u;
+}
+
+bool CoarseFreeGrid::Walk::advance() {
+  const int ax = ax_;
+  c_[ax] += step_[ax];
+  t_max_[ax] += t_delta_[ax];
+  ax_ = 0;
+  if (t_max_[1] < t_max_[ax_]) ax_ = 1;
+  if (t_max_[2] < t_max_[ax_]) ax_ = 2;
+  if (!tracked_) return grid_.in_box({c_[0], c_[1], c_[2]});
+  if (!inside_) return false;
+  if (c_[ax] < grid_.lo_(ax) || c_[ax] >= grid_.hi_(ax)) {
+    inside_ = false;
+    return false;
+  }
+  const int n = grid_.n_(ax);
+  if (step_[ax] > 0) {
+    if (++m_[ax] == n) {
+      m_[ax] = 0;
+      idx_ -= (n - 1) * stride_[ax];
+    } else {
+      idx_ += stride_[ax];
+    }
+  } else if (m_[ax]-- == 0) {
+    m_[ax] = n - 1;
+    idx_ += (n - 1) * stride_[ax];
+  } else {
+    idx_ -= stride_[ax];
+  }
+  return true;
+}
+
+// The segment in cell units (t from 0 to 1), clipped to the box.
 std::size_t CoarseFreeGrid::mark_segment(const Eigen::Vector3d& a_m, const Eigen::Vector3d& b_m) {
   const Eigen::Vector3d a = a_m / cell_;
   const Eigen::Vector3d d = b_m / cell_ - a;
-  std::array<int, 3> c{};
   std::array<int, 3> last{};
-  std::array<int, 3> step{};
-  std::array<double, 3> t_max{};
-  std::array<double, 3> t_delta{};
-  for (int i = 0; i < 3; ++i) {
-    c[i] = static_cast<int>(std::floor(a(i)));
-    last[i] = static_cast<int>(std::floor(a(i) + d(i)));
-    if (d(i) > 0) {
-      step[i] = 1;
-      t_delta[i] = 1.0 / d(i);
-      t_max[i] = (c[i] + 1 - a(i)) / d(i);
-    } else if (d(i) < 0) {
-      step[i] = -1;
-      t_delta[i] = -1.0 / d(i);
-      t_max[i] = (c[i] - a(i)) / d(i);
-    } else {
-      step[i] = 0;
-      t_delta[i] = std::numeric_limits<double>::infinity();
-      t_max[i] = std::numeric_limits<double>::infinity();
-    }
-  }
-  if (!in_box({c[0], c[1], c[2]})) return 0;
-  // Ring coordinates and strides of index(): i = (m2 * n1 + m1) * n0 + m0.
-  std::array<int, 3> m{};
-  const std::array<std::ptrdiff_t, 3> stride = {1, n_.x(), static_cast<std::ptrdiff_t>(n_.x()) * n_.y()};
-  std::ptrdiff_t idx = 0;
-  for (int i = 0; i < 3; ++i) {
-    m[i] = c[i] - lo_(i) + lo_mod_(i);
-    if (m[i] >= n_(i)) m[i] -= n_(i);
-    idx += m[i] * stride[i];
-  }
+  for (int i = 0; i < 3; ++i) last[i] = static_cast<int>(std::floor(a(i) + d(i)));
+  Walk walk(*this, a, d, 1.0, 0.0);
+  if (!walk.in_box()) return 0;
   std::size_t marked = 0;
   for (;;) {
-    const auto u = static_cast<std::size_t>(idx);
+    const std::size_t u = walk.index();
     bits_[u >> 6] |= std::uint64_t{1} << (u & 63);
     ++marked;
-    if (c == last) break;
-    int ax = 0;
-    if (t_max[1] < t_max[ax]) ax = 1;
-    if (t_max[2] < t_max[ax]) ax = 2;
-    if (t_max[ax] > 1.0) break;
-    c[ax] += step[ax];
-    if (c[ax] < lo_(ax) || c[ax] >= hi_(ax)) break;
-    t_max[ax] += t_delta[ax];
-    if (step[ax] > 0) {
-      if (++m[ax] == n_(ax)) {
-        m[ax] = 0;
-        idx -= (n_(ax) - 1) * stride[ax];
-      } else {
-        idx += stride[ax];
-      }
-    } else if (m[ax]-- == 0) {
-      m[ax] = n_(ax) - 1;
-      idx += (n_(ax) - 1) * stride[ax];
-    } else {
-      idx -= stride[ax];
-    }
+    if (walk.cell() == last || walk.t_exit() > 1.0 || !walk.advance()) break;
   }
   return marked;
 }
@@ -724,7 +738,8 @@ CellState LocalMap::state(const Eigen::Vector3d& point_m) const {
 
 namespace {
 constexpr double kSectorRad = 2.0 * M_PI / kSectorCount;
-constexpr double kFastAtanPadRad = 1e-4;  // > the error of fast_atan2 (~1e-5 rad): spans are padded by it
+constexpr double kFastAtanPadRad = 1e-4;
+constexpr double kParallelComponent = 1e-12;  // a unit ray's component below this: parallel to that axis  // > the error of fast_atan2 (~1e-5 rad): spans are padded by it
 
 // atan2 to ~1e-5 rad (odd minimax polynomial on [0, 1] plus octant folding).
 double fast_atan2(double y, double x) {
@@ -738,6 +753,44 @@ double fast_atan2(double y, double x) {
   if (ay > ax) r = M_PI_2 - r;
   if (x < 0) r = M_PI - r;
   return y < 0 ? -r : r;
+}
+
+// Where o + t d (map frame) leaves the window box [lo, hi], at most max_t;
+// 0 if o is outside it.
+double window_exit(const Eigen::Vector3d& o, const Eigen::Vector3d& d, const Eigen::Vector3d& lo,
+                   const Eigen::Vector3d& hi, double max_t) {
+  for (int a = 0; a < 3; ++a) {
+    if (d(a) > kParallelComponent) max_t = std::min(max_t, (hi(a) - o(a)) / d(a));
+    if (d(a) < -kParallelComponent) max_t = std::min(max_t, (lo(a) - o(a)) / d(a));
+  }
+  return std::max(0.0, max_t);
+}
+
+// Nearest unknown point along o + t d (map frame, d a unit vector) before
+// t_stop_m, or unknown_end_m (the window edge when nearer than the range,
+// else the range) when every sample up to t_stop_m is known. Stops at the
+// first occupied voxel. The coarse map's cells are walked; in a cell that is
+// not free, the fine tree is sampled every res.
+double march_unknown(const detail::MapTree& tree, const detail::CoarseFreeGrid& coarse, double res,
+                     const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t_stop_m, double unknown_end_m) {
+  const double cell = coarse.cell_m();
+  detail::CoarseFreeGrid::Walk walk(coarse, o / cell, d, cell, kParallelComponent);
+  double t_in = 0;
+  while (t_in < t_stop_m) {
+    const double t_out = std::min(walk.t_exit(), t_stop_m);
+    if (!walk.free()) {
+      for (double t = t_in + 0.5 * std::min(res, t_out - t_in); t < t_out; t += res) {
+        const Eigen::Vector3d p = o + t * d;
+        const octomap::OcTreeNode* node = tree.find(octomap::point3d(static_cast<float>(p.x()), static_cast<float>(p.y()), static_cast<float>(p.z())));
+        if (node == nullptr) return std::max(0.0, t - 0.5 * res);
+        if (tree.isNodeOccupied(node)) return unknown_end_m;  // blocked: beyond does not count
+      }
+    }
+    t_in = t_out;
+    // Beyond the box every cell reads not free, and the fine tree is sampled.
+    (void)walk.advance();
+  }
+  return unknown_end_m;
 }
 
 // Branch-and-bound over the occupied branches (inner nodes hold the max of
@@ -863,63 +916,14 @@ void LocalMap::sector_distances(const Eigen::Vector3d& origin_m, double max_rang
     search.visit(root, {0, 0, 0}, 1u << kTreeDepth, 0.0);
   }
 
-  // Unknown: march edge and centre rays over the coarse map (DDA); in a coarse
-  // cell that is not free, sample the fine tree every resolution_m.
-  const double cell = coarse_.cell_m();
+  // Unknown: edge and centre rays marched over the coarse map, to the window.
   const double res = config_.resolution_m;
   for (std::size_t e = 0; e < 2 * kSectorCount; ++e) {
     const double az = 0.5 * static_cast<double>(e) * kSectorRad;  // even e: an edge, odd: a centre
     for (const double el : kUnknownRayElevationsRad) {
       const Eigen::Vector3d d(std::cos(el) * std::cos(az), std::cos(el) * std::sin(az), std::sin(el));
-      // Range limited by the window (outside is unknown).
-      double t_end = max_range_m;
-      for (int a = 0; a < 3; ++a) {
-        if (d(a) > 1e-12) t_end = std::min(t_end, (hi_w(a) - o(a)) / d(a));
-        if (d(a) < -1e-12) t_end = std::min(t_end, (lo_w(a) - o(a)) / d(a));
-      }
-      t_end = std::max(0.0, t_end);
-      double unknown = t_end < max_range_m ? t_end : max_range_m;
-      // DDA over coarse cells, in cell units.
-      const Eigen::Vector3d a = o / cell;
-      Eigen::Vector3i c(static_cast<int>(std::floor(a.x())), static_cast<int>(std::floor(a.y())), static_cast<int>(std::floor(a.z())));
-      Eigen::Vector3i step;
-      Eigen::Vector3d t_max;
-      Eigen::Vector3d t_delta;
-      for (int i = 0; i < 3; ++i) {
-        if (d(i) > 1e-12) {
-          step(i) = 1, t_delta(i) = cell / d(i), t_max(i) = (c(i) + 1 - a(i)) * cell / d(i);
-        } else if (d(i) < -1e-12) {
-          step(i) = -1, t_delta(i) = -cell / d(i), t_max(i) = (c(i) - a(i)) * cell / d(i);
-        } else {
-          step(i) = 0, t_delta(i) = std::numeric_limits<double>::infinity(), t_max(i) = std::numeric_limits<double>::infinity();
-        }
-      }
-      double t_in = 0;
-      bool done = false;
-      while (!done && t_in < t_end) {
-        int ax = 0;
-        if (t_max(1) < t_max(ax)) ax = 1;
-        if (t_max(2) < t_max(ax)) ax = 2;
-        const double t_out = std::min(t_max(ax), t_end);
-        if (!coarse_.free(c)) {
-          for (double t = t_in + 0.5 * std::min(res, t_out - t_in); t < t_out; t += res) {
-            const Eigen::Vector3d p = o + t * d;
-            const octomap::OcTreeNode* node = tree_->find(octomap::point3d(static_cast<float>(p.x()), static_cast<float>(p.y()), static_cast<float>(p.z())));
-            if (node == nullptr) {
-              unknown = std::min(unknown, std::max(0.0, t - 0.5 * res));
-              done = true;
-              break;
-            }
-            if (tree_->isNodeOccupied(node)) {  // blocked: what lies beyond does not count
-              done = true;
-              break;
-            }
-          }
-        }
-        t_in = t_out;
-        c(ax) += step(ax);
-        t_max(ax) += t_delta(ax);
-      }
+      const double t_end = window_exit(o, d, lo_w, hi_w, max_range_m);  // outside is unknown
+      const double unknown = march_unknown(*tree_, coarse_, res, o, d, t_end, t_end);
       const auto u = static_cast<float>(unknown);
       // Edge ray e/2 bounds sectors e/2 - 1 and e/2; a centre ray its own sector.
       const std::size_t s = e / 2;
@@ -992,46 +996,6 @@ struct ConeSearch {
   }
 };
 
-// Nearest unknown point along o + t d (map frame) before t_stop_m, or
-// unknown_end_m (the window edge when nearer than the range, else the range)
-// when every sample up to t_stop_m is known. Stops at the first occupied voxel.
-double march_unknown(const detail::MapTree& tree, const detail::CoarseFreeGrid& coarse, double res,
-                     const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t_stop_m, double unknown_end_m) {
-  const double cell = coarse.cell_m();
-  const Eigen::Vector3d a = o / cell;
-  Eigen::Vector3i c(static_cast<int>(std::floor(a.x())), static_cast<int>(std::floor(a.y())), static_cast<int>(std::floor(a.z())));
-  Eigen::Vector3i step;
-  Eigen::Vector3d t_max;
-  Eigen::Vector3d t_delta;
-  for (int i = 0; i < 3; ++i) {
-    if (d(i) > 1e-12) {
-      step(i) = 1, t_delta(i) = cell / d(i), t_max(i) = (c(i) + 1 - a(i)) * cell / d(i);
-    } else if (d(i) < -1e-12) {
-      step(i) = -1, t_delta(i) = -cell / d(i), t_max(i) = (c(i) - a(i)) * cell / d(i);
-    } else {
-      step(i) = 0, t_delta(i) = std::numeric_limits<double>::infinity(), t_max(i) = std::numeric_limits<double>::infinity();
-    }
-  }
-  double t_in = 0;
-  while (t_in < t_stop_m) {
-    int ax = 0;
-    if (t_max(1) < t_max(ax)) ax = 1;
-    if (t_max(2) < t_max(ax)) ax = 2;
-    const double t_out = std::min(t_max(ax), t_stop_m);
-    if (!coarse.free(c)) {
-      for (double t = t_in + 0.5 * std::min(res, t_out - t_in); t < t_out; t += res) {
-        const Eigen::Vector3d p = o + t * d;
-        const octomap::OcTreeNode* node = tree.find(octomap::point3d(static_cast<float>(p.x()), static_cast<float>(p.y()), static_cast<float>(p.z())));
-        if (node == nullptr) return std::max(0.0, t - 0.5 * res);
-        if (tree.isNodeOccupied(node)) return unknown_end_m;  // blocked: beyond does not count
-      }
-    }
-    t_in = t_out;
-    c(ax) += step(ax);
-    t_max(ax) += t_delta(ax);
-  }
-  return unknown_end_m;
-}
 }  // namespace
 
 void LocalMap::vertical_distances(const Eigen::Vector3d& origin_m, double max_range_m, double cone_half_angle_rad,
@@ -1062,12 +1026,7 @@ void LocalMap::vertical_distances(const Eigen::Vector3d& origin_m, double max_ra
       for (int k = 0; k < (ring == 0 ? 1 : kRingRays); ++k) {
         const double az = 2 * M_PI * k / kRingRays;
         const Eigen::Vector3d d(std::sin(polar) * std::cos(az), std::sin(polar) * std::sin(az), (up ? 1 : -1) * std::cos(polar));
-        double t_window = max_range_m;
-        for (int a = 0; a < 3; ++a) {
-          if (d(a) > 1e-12) t_window = std::min(t_window, (hi_w(a) - o(a)) / d(a));
-          if (d(a) < -1e-12) t_window = std::min(t_window, (lo_w(a) - o(a)) / d(a));
-        }
-        t_window = std::max(0.0, t_window);
+        const double t_window = window_exit(o, d, lo_w, hi_w, max_range_m);
         double t_stop = t_window;
         double unknown_end = t_window;  // the window edge (or the range) is unknown
         if (!up && o.z() > floor_map_z) {

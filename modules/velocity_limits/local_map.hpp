@@ -255,6 +255,42 @@ class CoarseFreeGrid {
   }
   // Marks every cell the segment a -> b (map frame) crosses; returns cells marked.
   std::size_t mark_segment(const Eigen::Vector3d& a, const Eigen::Vector3d& b);
+
+  // Amanatides-Woo traversal of the cells along a + t d (a in cell units,
+  // the cell boundaries at t = (boundary - a) * t_scale / d per axis, so t is
+  // in the caller's unit), the ring index stepped with the cell instead of
+  // recomputed (three divisions' worth per cell otherwise: the walks run
+  // ~50k cells per scan). A component with |d| <= min_component is parallel.
+  // Started inside the box, the walk leaves it for good (a box is convex)
+  // and reads not-free from then on; started outside, it looks every cell up.
+  class Walk {
+   public:
+    Walk(const CoarseFreeGrid& grid, const Eigen::Vector3d& a, const Eigen::Vector3d& d, double t_scale,
+         double min_component);
+    // The walk started inside the box and has not left it.
+    bool in_box() const { return inside_; }
+    // Whether the current cell was seen free.
+    bool free() const;
+    // t at which the walk leaves the current cell.
+    double t_exit() const { return t_max_[ax_]; }
+    // Steps into the next cell; false if that cell is outside the box.
+    bool advance();
+    const std::array<int, 3>& cell() const { return c_; }
+    std::size_t index() const { return static_cast<std::size_t>(idx_); }
+
+   private:
+    const CoarseFreeGrid& grid_;
+    std::array<int, 3> c_{};
+    std::array<int, 3> step_{};
+    std::array<double, 3> t_max_{};
+    std::array<double, 3> t_delta_{};
+    std::array<int, 3> m_{};               // ring coordinates of c_
+    std::array<std::ptrdiff_t, 3> stride_{};
+    std::ptrdiff_t idx_ = 0;
+    int ax_ = 0;                           // the axis of the next step
+    bool tracked_ = false;                 // started inside: idx_ is stepped
+    bool inside_ = false;
+  };
   std::size_t bytes() const { return bits_.size() * sizeof(std::uint64_t); }
 
  private:

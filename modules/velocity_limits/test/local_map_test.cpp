@@ -35,6 +35,65 @@ void expect_pool_matches_tree(const LocalMap& map) {
   EXPECT_EQ(nodes, map.node_count());
 }
 
+// The walk's stepped ring index reads what the grid's own lookup reads, for
+// rays starting inside the box (stepped) and outside it (looked up), across
+// the ring's wrap on every axis; each cell it reports is the one the ray
+// is in between its entry and exit; once out of the box it stays out.
+TEST(CoarseFreeGrid, WalkReadsEveryCellItCrossesAsTheGridDoes) {
+  constexpr double kCell = 0.4;
+  detail::CoarseFreeGrid grid(kCell, Vector3d(8.0, 6.0, 4.0));  // 22 x 17 x 12 cells
+  // A box off the ring's origin: lo mod n != 0 on every axis, so the ring wraps inside it.
+  const Eigen::Vector3i lo(7, -3, 5), hi(27, 12, 15);
+  grid.set_box(lo, hi);
+  std::uint64_t state = 0x9E3779B97F4A7C15ull;
+  auto uniform = [&state](double a, double b) {
+    state = state * 6364136223846793005ull + 1442695040888963407ull;
+    return a + (b - a) * static_cast<double>(state >> 11) / 9007199254740992.0;
+  };
+  const Vector3d lo_m = lo.cast<double>() * kCell, hi_m = hi.cast<double>() * kCell;
+  for (int i = 0; i < 300; ++i) {
+    const Vector3d a(uniform(lo_m.x(), hi_m.x()), uniform(lo_m.y(), hi_m.y()), uniform(lo_m.z(), hi_m.z()));
+    const Vector3d b(uniform(lo_m.x(), hi_m.x()), uniform(lo_m.y(), hi_m.y()), uniform(lo_m.z(), hi_m.z()));
+    (void)grid.mark_segment(a, b);
+  }
+  std::size_t free_seen = 0, outside_starts = 0;
+  for (int r = 0; r < 2000; ++r) {
+    const Vector3d o(uniform(lo_m.x() - 2, hi_m.x() + 2), uniform(lo_m.y() - 2, hi_m.y() + 2),
+                     uniform(lo_m.z() - 2, hi_m.z() + 2));
+    Vector3d d(uniform(-1, 1), uniform(-1, 1), uniform(-1, 1));
+    if (r % 10 == 0) d.z() = 0;  // parallel to an axis
+    d.normalize();
+    detail::CoarseFreeGrid::Walk walk(grid, o / kCell, d, kCell, 1e-12);
+    const bool started_inside = walk.in_box();
+    outside_starts += started_inside ? 0 : 1;
+    bool left = false;
+    double t_in = 0;
+    for (int k = 0; k < 80; ++k) {
+      const auto& c = walk.cell();
+      const Eigen::Vector3i ci(c[0], c[1], c[2]);
+      ASSERT_EQ(walk.free(), grid.free(ci)) << "ray " << r << " step " << k;
+      if (started_inside) {
+        ASSERT_EQ(walk.in_box(), grid.in_box(ci)) << "ray " << r << " step " << k;
+        if (!grid.in_box(ci)) left = true;
+        ASSERT_FALSE(left && grid.in_box(ci)) << "re-entered the box";
+      }
+      // The ray's point midway through the cell lies in it.
+      const double t_out = walk.t_exit();
+      ASSERT_GE(t_out, t_in);
+      const Vector3d mid = (o + 0.5 * (t_in + t_out) * d) / kCell;
+      for (int ax = 0; ax < 3; ++ax) {
+        EXPECT_GE(mid(ax), c[ax] - 1e-9) << "ray " << r << " step " << k;
+        EXPECT_LE(mid(ax), c[ax] + 1 + 1e-9) << "ray " << r << " step " << k;
+      }
+      free_seen += walk.free() ? 1 : 0;
+      t_in = t_out;
+      (void)walk.advance();
+    }
+  }
+  EXPECT_GT(outside_starts, 100u);
+  EXPECT_GT(free_seen, 1000u);  // marked cells were met, not only empty ones (5869 of 160000)
+}
+
 TEST(LocalMap, ReturnIsOccupiedRayIsFreeBeyondIsUnknown) {
   LocalMap map(small_config());
   const Vector3d o(0, 0, 0);
