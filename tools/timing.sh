@@ -14,6 +14,8 @@
 # RECORDING defaults to the bundled mission (generated and cached on first
 # use); OUT_DIR (default ./timing-out) gets a run directory and a timing JSON
 # per run. BUILD_DIR (default build/release) holds rivermap (or set RIVERMAP).
+# RUNS (default "idle load_core0 load_core1") picks the runs, in that order:
+# river2km takes 11 min per run.
 # Needs python3 (Debian's) for the tables, taskset (util-linux) for the load.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
@@ -48,11 +50,18 @@ run() {  # label [core to load]
   stop_load
 }
 
-run idle
-run load_core0 0
-run load_core1 1
+runs="${RUNS:-idle load_core0 load_core1}"
+for label in $runs; do
+  case "$label" in
+    idle) run idle ;;
+    load_core0) run load_core0 0 ;;
+    load_core1) run load_core1 1 ;;
+    *) echo "timing.sh: unknown run '$label' (idle, load_core0, load_core1)" >&2; exit 2 ;;
+  esac
+done
 
-python3 - "$out" idle load_core0 load_core1 <<'EOF'
+# shellcheck disable=SC2086  # one word per run
+python3 - "$out" $runs <<'EOF'
 import json, sys
 out = sys.argv[1]
 def ms(ns): return f"{ns / 1e6:.3f}"

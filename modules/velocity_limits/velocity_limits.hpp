@@ -84,10 +84,11 @@
 //          a scratch build): distances + publish p50 1.872 / p99 2.755 / max
 //          3.393 ms (the scan-to-limits path); then recentre p99 1.949 / max
 //          2.866 ms (evictions in 8192-node steps; one-shot they reached 47 ms)
-//          and insert_scan p50 5.608 / p99 11.158 / max 15.734 ms. The insert
-//          still delays the next scan when it is long: see docs/benchmarks.md
-//          "Timing on recorded data". bench_velocity_limits: to_limits p50
-//          1.55 / p99 2.36 ms, whole step p50 5.634 / p99 10.767 ms.
+//          and insert_scan p50 5.608 / p99 11.158 / max 15.734 ms. The next
+//          scan comes 25 ms later: in flight (docs/benchmarks.md "Timing on
+//          recorded data") the waits once put on the insert were the replay
+//          player's. bench_velocity_limits: to_limits p50 1.55 / p99 2.36 ms,
+//          whole step p50 5.634 / p99 10.767 ms.
 #pragma once
 
 #include <array>
