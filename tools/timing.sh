@@ -14,7 +14,7 @@
 # RECORDING defaults to the bundled mission (generated and cached on first
 # use); OUT_DIR (default ./timing-out) gets a run directory and a timing JSON
 # per run. BUILD_DIR (default build/release) holds rivermap (or set RIVERMAP).
-# RUNS (default "idle load_core0 load_core1") picks the runs, in that order:
+# RUNS (default "idle load_core0 load_core1") picks the runs and their order:
 # river2km takes 11 min per run.
 # Needs python3 (Debian's) for the tables, taskset (util-linux) for the load.
 set -euo pipefail

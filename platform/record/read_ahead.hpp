@@ -14,9 +14,10 @@
 // larger than the ring ends the input with kCapacity (status()).
 //
 // Threads. One producer (the thread the constructor starts: it inherits the
-// constructing thread's scheduling class) and one consumer (next()). The two share only the ring's two counters (atomics; each side
-// waits on the other's counter when the ring is empty or full), so a
-// consumer at a high priority never waits for a lock held by the producer.
+// constructing thread's scheduling class) and one consumer (next()). The two
+// share only the ring's two counters (atomics; each side waits on the
+// other's counter when the ring is empty or full), so a consumer at a high
+// priority never waits for a lock held by the producer.
 // Only topics in `keep` are copied; the others are counted in skipped() and
 // dropped by the producer.
 #pragma once
