@@ -738,8 +738,8 @@ CellState LocalMap::state(const Eigen::Vector3d& point_m) const {
 
 namespace {
 constexpr double kSectorRad = 2.0 * M_PI / kSectorCount;
-constexpr double kFastAtanPadRad = 1e-4;
-constexpr double kParallelComponent = 1e-12;  // a unit ray's component below this: parallel to that axis  // > the error of fast_atan2 (~1e-5 rad): spans are padded by it
+constexpr double kFastAtanPadRad = 1e-4;      // > the error of fast_atan2 (~1e-5 rad): spans are padded by it
+constexpr double kParallelComponent = 1e-12;  // a unit ray's component below this: parallel to that axis
 
 // atan2 to ~1e-5 rad (odd minimax polynomial on [0, 1] plus octant folding).
 double fast_atan2(double y, double x) {

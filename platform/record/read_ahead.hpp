@@ -4,7 +4,8 @@
 // drivers' priority, only copies a message out and publishes it.
 //
 // Why: reading in the player put each chunk's decompression (an image chunk
-// is about 2 MB) in front of the next message's publication: the laser scans
+// holds at least one stereo pair, 2 x 1024 x 768 bytes of raw Bayer) in
+// front of the next message's publication: the laser scans
 // reached the safety thread up to 12.9 ms late (p99 3.3 ms) on the smoke
 // mission, and a player at the drivers' priority that decompresses on the
 // safety core also holds the safety thread off.

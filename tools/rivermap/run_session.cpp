@@ -411,11 +411,9 @@ Status RecordingFeed::prepare(dds::Participant& participant, const std::vector<m
     codec.reserve(scratch_[static_cast<std::size_t>(id)]);
     if (Status st = participant.ensure_writer(id); !st) return st;
   }
-  // The file is read and its chunks decompressed ahead, on a thread at this
-  // thread's normal priority, from now on (the ring, allocated and locked
-  // here, is full when the clock starts): an image chunk's decompression in
-  // the player made the next laser scan late, up to 12.9 ms on the smoke
-  // mission.
+  // The file is read and its chunks decompressed ahead (why: read_ahead.hpp),
+  // on a thread at this thread's normal priority, from now on: the ring is
+  // allocated here and fills before the clock starts.
   std::array<bool, msgs::kTopicCount> keep{};
   for (std::size_t i = 0; i < scratch_.size(); ++i) keep[i] = scratch_[i] != nullptr;
   ahead_ = std::make_unique<record::ReadAheadInput>(input_, keep);

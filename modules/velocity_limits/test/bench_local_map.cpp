@@ -3,7 +3,6 @@
 #include <benchmark/benchmark.h>
 
 #include <chrono>
-
 #include <vector>
 
 #include "modules/velocity_limits/collision.hpp"
