@@ -34,7 +34,12 @@
 //   `compression`.
 //
 // READER AND TRUNCATION/CORRUPTION BEHAVIOUR
-//   The whole file is read into memory. The leading magic is required
+//   open() reads the file with pread through a window (read_window_bytes),
+//   record by record, and keeps only the message table (48 B per message),
+//   the chunks within resident_decompressed_budget_bytes and a few chunk
+//   buffers: the memory does not grow with the file. open_memory() keeps a
+//   copy of the buffer. The file's size at open() is the file; a read that
+//   fails later (the file shrank) is kIo from next(). The leading magic is required
 //   (shorter than 8 bytes -> kTruncated, wrong bytes -> kCorrupt). When the
 //   trailing magic, Footer and summary are intact (summary CRC checked when
 //   non-zero), Schemas, Channels and Statistics come from the summary
@@ -50,6 +55,9 @@
 //   cut short is ignored (summary_present = false) and statistics are then
 //   computed from the scan. A mismatching DataEnd CRC is reported in
 //   data_crc_mismatch/detail but does not drop data (chunks carry their own CRC).
+//   A record whose content is larger than max_chunk_uncompressed_bytes (a
+//   Chunk: that plus 1 MiB) is not read: a chunk is lost, another record is
+//   skipped with a note. A read failure during the scan ends it like a cut.
 //   Metadata records are collected by the scan (a cut file keeps every one
 //   complete before the cut); with an intact summary, MetadataIndex entries
 //   pointing at well-formed Metadata records the scan did not reach are added
@@ -167,8 +175,11 @@ struct ReaderOptions {
   // corrupt (protects against absurd allocations from damaged size fields).
   uint64_t max_chunk_uncompressed_bytes = uint64_t{1} << 30;
   // Decompressed chunks are kept in memory after open up to this total;
-  // beyond it they are decompressed again when iterated.
-  uint64_t resident_decompressed_budget_bytes = uint64_t{256} << 20;
+  // beyond it they are read and decompressed again when iterated (into one
+  // of 4 chunk buffers, least recently used first).
+  uint64_t resident_decompressed_budget_bytes = uint64_t{64} << 20;
+  // open(): the least a file read asks for (a larger record is read whole).
+  uint64_t read_window_bytes = uint64_t{1} << 20;
 };
 
 class Reader {
@@ -203,6 +214,9 @@ class Reader {
   // Messages next() will deliver (what survived; may be below message_count()
   // if a chunk was lost while the summary was intact).
   uint64_t readable_message_count() const;
+  // Heap bytes the reader holds for data: resident chunks, chunk buffers,
+  // the read window (or the open_memory copy) and the message table.
+  uint64_t buffered_bytes() const;
 
   // All readable messages in log_time order (equal times in file order).
   // Returns false at the end or on error; then check last_status().

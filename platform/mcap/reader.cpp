@@ -6,6 +6,7 @@
 #include <zstd.h>
 
 #include <algorithm>
+#include <array>
 #include <cerrno>
 #include <cstring>
 #include <exception>
@@ -88,11 +89,99 @@ struct MetadataIndexInfo {
   std::string name;
 };
 
+// Where the bytes come from: an owned copy (open_memory), or a file read with
+// pread through one window buffer, so that a recording of any length costs
+// the window, the chunks in use and the message table, never the file's size.
+class ByteSource {
+ public:
+  ByteSource() = default;
+  ByteSource(const ByteSource&) = delete;
+  ByteSource& operator=(const ByteSource&) = delete;
+  ~ByteSource() {
+    if (fd_ >= 0) ::close(fd_);
+  }
+
+  void set_memory(std::span<const std::byte> bytes) { memory_.assign(bytes.begin(), bytes.end()); }
+
+  Status set_file(const std::string& path, uint64_t window_bytes) {
+    fd_ = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+    if (fd_ < 0) {
+      const int e = errno;
+      return Status(e == ENOENT ? ErrorCode::kNotFound : ErrorCode::kIo,
+                    "mcap: cannot open '" + path + "': " + std::strerror(e));
+    }
+    struct stat st{};
+    if (::fstat(fd_, &st) != 0 || !S_ISREG(st.st_mode)) return Status(ErrorCode::kIo, "mcap: '" + path + "' is not a regular file");
+    // The size at open is the file: bytes appended later are not read, and a
+    // file that shrinks afterwards gives kIo where the missing bytes are needed.
+    size_ = static_cast<uint64_t>(st.st_size);
+    window_bytes_ = std::max<uint64_t>(1, window_bytes);
+    path_ = path;
+    return Status::ok();
+  }
+
+  uint64_t size() const { return fd_ >= 0 ? size_ : memory_.size(); }
+  bool is_file() const { return fd_ >= 0; }
+  // Bytes held for reading (the window's capacity; the copy for memory sources).
+  uint64_t buffered_bytes() const { return fd_ >= 0 ? capacity_ : memory_.size(); }
+
+  // Bytes [off, off + n), which the caller keeps within size(). The view
+  // stays valid until the next view() call. A file is read from `off` on,
+  // at least a window at a time, so that a walk over small records reads
+  // each byte once; a view larger than the window grows it to that size.
+  Result<std::span<const std::byte>> view(uint64_t off, uint64_t n) {
+    if (fd_ < 0) return std::span<const std::byte>(memory_).subspan(static_cast<std::size_t>(off), static_cast<std::size_t>(n));
+    if (off >= window_off_ && off - window_off_ <= window_len_ && n <= window_len_ - (off - window_off_))
+      return std::span<const std::byte>(window_.get() + (off - window_off_), static_cast<std::size_t>(n));
+    const uint64_t want = std::max(n, std::min(window_bytes_, size_ - off));
+    if (capacity_ < want) {
+      window_len_ = 0;
+      window_ = std::make_unique_for_overwrite<std::byte[]>(static_cast<std::size_t>(want));
+      capacity_ = want;
+    }
+    uint64_t done = 0;
+    while (done < want) {
+      const ssize_t got = ::pread(fd_, window_.get() + done, static_cast<std::size_t>(want - done), static_cast<off_t>(off + done));
+      if (got < 0 && errno == EINTR) continue;
+      if (got <= 0) {
+        window_len_ = 0;
+        const std::string why = got < 0 ? std::strerror(errno) : "the file is shorter than at open";
+        return Status(ErrorCode::kIo, "mcap: read of '" + path_ + "' at offset " + std::to_string(off + done) + " failed: " + why);
+      }
+      done += static_cast<uint64_t>(got);
+    }
+    window_off_ = off;
+    window_len_ = want;
+    return std::span<const std::byte>(window_.get(), static_cast<std::size_t>(n));
+  }
+
+ private:
+  std::vector<std::byte> memory_;
+  int fd_ = -1;
+  uint64_t size_ = 0;
+  std::string path_;
+  uint64_t window_bytes_ = 1;
+  std::unique_ptr<std::byte[]> window_;  // file bytes [window_off_, window_off_ + window_len_)
+  uint64_t capacity_ = 0;
+  uint64_t window_off_ = 0;
+  uint64_t window_len_ = 0;
+};
+
+// Decompressed chunks kept for next(): the few a log-time walk alternates
+// between where chunks overlap in time, least recently used evicted.
+constexpr std::size_t kCacheSlots = 4;
+struct CacheSlot {
+  int64_t chunk = kNoChunk;
+  std::unique_ptr<std::byte[]> data;
+  uint64_t capacity = 0;
+  uint64_t last_use = 0;
+};
+
 }  // namespace
 
 struct Reader::Impl {
   ReaderOptions opts;
-  std::vector<std::byte> file;
+  ByteSource src;
   std::map<uint16_t, SchemaInfo> schema_map;
   std::map<uint16_t, ChannelInfo> channel_map;
   std::vector<SchemaInfo> schemas;
@@ -111,9 +200,10 @@ struct Reader::Impl {
   std::size_t cursor = 0;
   Status last_status;
 
-  int64_t cache_chunk = kNoChunk;
-  std::unique_ptr<std::byte[]> cache;
-  uint64_t cache_capacity = 0;
+  std::array<CacheSlot, kCacheSlots> cache;
+  uint64_t cache_clock = 0;
+  std::unique_ptr<std::byte[]> scratch;  // a chunk decompressed at open but not kept
+  uint64_t scratch_capacity = 0;
 
   ZSTD_DCtx* zctx = nullptr;
   LZ4F_dctx* lctx = nullptr;
@@ -122,8 +212,6 @@ struct Reader::Impl {
     if (zctx != nullptr) ZSTD_freeDCtx(zctx);
     if (lctx != nullptr) LZ4F_freeDecompressionContext(lctx);
   }
-
-  std::span<const std::byte> bytes() const { return file; }
 
   void note(const std::string& s) {
     if (!report.detail.empty()) report.detail += "; ";
@@ -169,24 +257,35 @@ struct Reader::Impl {
     return Status(ErrorCode::kInternal, "decompress called for an uncompressed chunk");
   }
 
-  // Bytes of chunk `i`'s uncompressed records (decompressing into the cache if needed).
+  // Bytes of chunk `i`'s uncompressed records (read, and decompressed, into
+  // the least recently used cache slot if needed).
   Result<std::span<const std::byte>> chunk_data(int64_t i) {
     ChunkSlot& c = chunks[static_cast<std::size_t>(i)];
-    if (c.compression == Compression::kNone) return bytes().subspan(c.records_offset, c.uncompressed_size);
     if (c.resident) return std::span<const std::byte>(c.resident.get(), c.uncompressed_size);
-    if (cache_chunk != i) {
-      cache_chunk = kNoChunk;
-      if (cache_capacity < c.uncompressed_size) {
-        cache = std::make_unique_for_overwrite<std::byte[]>(c.uncompressed_size);
-        cache_capacity = c.uncompressed_size;
+    CacheSlot* slot = &cache[0];
+    for (CacheSlot& s : cache) {
+      if (s.chunk == i) {
+        s.last_use = ++cache_clock;
+        return std::span<const std::byte>(s.data.get(), c.uncompressed_size);
       }
-      if (Status s = decompress(c.compression, bytes().subspan(c.records_offset, c.compressed_size), cache.get(),
-                                c.uncompressed_size);
-          !s)
-        return Status(s.code(), "mcap: chunk " + std::to_string(i) + " failed on re-read: " + s.message());
-      cache_chunk = i;
+      if (s.last_use < slot->last_use) slot = &s;
     }
-    return std::span<const std::byte>(cache.get(), c.uncompressed_size);
+    slot->chunk = kNoChunk;
+    if (slot->capacity < c.uncompressed_size) {
+      slot->data.reset();
+      slot->data = std::make_unique_for_overwrite<std::byte[]>(c.uncompressed_size);
+      slot->capacity = c.uncompressed_size;
+    }
+    auto records = src.view(c.records_offset, c.compressed_size);
+    if (!records) return records.status();
+    if (c.compression == Compression::kNone) {
+      if (c.uncompressed_size > 0) std::memcpy(slot->data.get(), records->data(), c.uncompressed_size);
+    } else if (Status s = decompress(c.compression, *records, slot->data.get(), c.uncompressed_size); !s) {
+      return Status(s.code(), "mcap: chunk " + std::to_string(i) + " failed on re-read: " + s.message());
+    }
+    slot->chunk = i;
+    slot->last_use = ++cache_clock;
+    return std::span<const std::byte>(slot->data.get(), c.uncompressed_size);
   }
 
   // ---- summary ------------------------------------------------------------
@@ -194,14 +293,18 @@ struct Reader::Impl {
   // `why` is set when a summary exists but cannot be used. `summary_start`
   // receives the footer's summary_start (0 if none).
   bool load_summary(std::string& why, uint64_t& summary_start_out) {
-    const auto b = bytes();
-    const std::size_t size = b.size();
+    const uint64_t size = src.size();
     summary_start_out = 0;
     constexpr std::size_t kFooterRecord = wire::kRecordPrefix + wire::kFooterContent;
     if (size < wire::kMagicSize * 2 + kFooterRecord) return false;
-    if (std::memcmp(b.data() + size - wire::kMagicSize, wire::kMagic, wire::kMagicSize) != 0) return false;
-    const std::size_t footer_pos = size - wire::kMagicSize - kFooterRecord;
-    wire::In f(b.subspan(footer_pos, kFooterRecord));
+    const uint64_t footer_pos = size - wire::kMagicSize - kFooterRecord;
+    auto tail = src.view(footer_pos, kFooterRecord + wire::kMagicSize);
+    if (!tail) {
+      why = tail.status().message();
+      return false;
+    }
+    if (std::memcmp(tail->data() + kFooterRecord, wire::kMagic, wire::kMagicSize) != 0) return false;
+    wire::In f(tail->subspan(0, kFooterRecord));
     uint8_t op = 0;
     uint64_t len = 0, summary_start = 0, summary_offset_start = 0;
     uint32_t crc = 0;
@@ -216,16 +319,23 @@ struct Reader::Impl {
       why = "footer offsets out of range";
       return false;
     }
-    if (crc != 0) {
-      const std::size_t crc_end = footer_pos + wire::kRecordPrefix + 16;
-      const uint32_t got = crc32(b.subspan(summary_start, crc_end - summary_start));
-      if (got != crc) {
-        why = "summary CRC mismatch";
-        return false;
-      }
+    // The summary through the footer's summary_offset_start field: what the CRC covers.
+    const uint64_t crc_end = footer_pos + wire::kRecordPrefix + 16;
+    if (crc_end - summary_start > opts.max_chunk_uncompressed_bytes) {
+      why = "summary larger than the reader's limit";
+      return false;
     }
-    const std::size_t end = summary_offset_start != 0 ? summary_offset_start : footer_pos;
-    wire::In in(b.subspan(summary_start, end - summary_start));
+    auto summary = src.view(summary_start, crc_end - summary_start);
+    if (!summary) {
+      why = summary.status().message();
+      return false;
+    }
+    if (crc != 0 && crc32(*summary) != crc) {
+      why = "summary CRC mismatch";
+      return false;
+    }
+    const uint64_t end = summary_offset_start != 0 ? summary_offset_start : footer_pos;
+    wire::In in(summary->subspan(0, static_cast<std::size_t>(end - summary_start)));
     std::map<uint16_t, SchemaInfo> sm;
     std::map<uint16_t, ChannelInfo> cm;
     Stats st;
@@ -347,6 +457,23 @@ struct Reader::Impl {
     slot.records_offset = records_pos;
     slot.compressed_size = records_len;
     slot.uncompressed_size = usize;
+    // Kept decompressed (or copied, when uncompressed in a file) while the
+    // resident budget lasts; past it, checked in the scratch buffer and read
+    // again when iterated.
+    const bool keep = (slot.compression != Compression::kNone || src.is_file()) &&
+                      resident_bytes + usize <= opts.resident_decompressed_budget_bytes;
+    std::byte* out = nullptr;
+    if (keep) {
+      slot.resident = std::make_unique_for_overwrite<std::byte[]>(usize);
+      out = slot.resident.get();
+    } else if (slot.compression != Compression::kNone) {
+      if (scratch_capacity < usize) {
+        scratch.reset();
+        scratch = std::make_unique_for_overwrite<std::byte[]>(usize);
+        scratch_capacity = usize;
+      }
+      out = scratch.get();
+    }
     std::span<const std::byte> data;
     if (slot.compression == Compression::kNone) {
       if (records_len != usize) {
@@ -354,6 +481,7 @@ struct Reader::Impl {
         return;
       }
       data = records;
+      if (keep && usize > 0) std::memcpy(out, records.data(), usize);
     } else {
       if (slot.compression == Compression::kZstd) {
         const unsigned long long declared = ZSTD_getFrameContentSize(records.data(), records.size());
@@ -366,12 +494,11 @@ struct Reader::Impl {
           return;
         }
       }
-      slot.resident = std::make_unique_for_overwrite<std::byte[]>(usize);
-      if (Status s = decompress(slot.compression, records, slot.resident.get(), usize); !s) {
+      if (Status s = decompress(slot.compression, records, out, usize); !s) {
         lose_chunk(record_pos, s.message());
         return;
       }
-      data = std::span<const std::byte>(slot.resident.get(), usize);
+      data = std::span<const std::byte>(out, usize);
     }
     if (crc != 0 && crc32(data) != crc) {
       lose_chunk(record_pos, "uncompressed_crc mismatch");
@@ -419,46 +546,69 @@ struct Reader::Impl {
     for (auto& s : new_schemas) add_schema(std::move(s));
     for (auto& c : new_channels) add_channel(std::move(c));
     entries.insert(entries.end(), found.begin(), found.end());
-    if (slot.resident) {
-      if (resident_bytes + usize <= opts.resident_decompressed_budget_bytes) {
-        resident_bytes += usize;
-      } else {
-        slot.resident.reset();
-      }
-    }
+    if (slot.resident) resident_bytes += usize;
     chunks.push_back(std::move(slot));
   }
 
   void mark_truncated(uint64_t at, const std::string& what) {
     report.truncated = true;
-    report.bytes_unreadable = bytes().size() - at;
+    report.bytes_unreadable = src.size() - at;
     note(what + " at offset " + offset_str(at) + ": file ends early (" + std::to_string(report.bytes_unreadable) +
          " bytes unreadable)");
   }
 
-  // Walks [pos, limit) record by record. Returns the offset where it stopped.
-  // limit == file size means "up to the end of the file" (a record crossing
-  // it is truncation); a smaller limit is the summary start (crossing it is
-  // corruption).
+  // A read that failed where the size at open promised bytes: what follows is
+  // unreadable, as if the file ended there.
+  void mark_unreadable(uint64_t at, const Status& s) { mark_truncated(at, s.message()); }
+
+  // Walks [pos, limit) record by record. limit == file size means "up to the
+  // end of the file" (a record crossing it is truncation); a smaller limit is
+  // the summary start (crossing it is corruption). The data-section CRC is
+  // computed on the way, over every byte before the DataEnd record, from the
+  // views the records are parsed from, so the file is read once.
   void scan(uint64_t limit) {
-    const auto b = bytes();
-    const uint64_t size = b.size();
+    const uint64_t size = src.size();
+    Crc32 data_crc;
+    uint64_t crc_pos = 0;
+    // Feeds [crc_pos, upto) to the CRC, reading it for records that are not
+    // parsed; false (and the file marked unreadable) on a read failure.
+    const auto crc_to = [&](uint64_t upto) {
+      while (crc_pos < upto) {
+        const uint64_t n = std::min<uint64_t>(upto - crc_pos, uint64_t{1} << 20);
+        auto v = src.view(crc_pos, n);
+        if (!v) {
+          mark_unreadable(crc_pos, v.status());
+          return false;
+        }
+        data_crc.update(*v);
+        crc_pos += n;
+      }
+      return true;
+    };
     uint64_t pos = wire::kMagicSize;
+    if (!crc_to(pos)) return;
     bool first = true;
     bool data_end = false;
     while (pos < limit) {
       const uint64_t left = limit - pos;
       if (left < wire::kRecordPrefix) {
+        auto op_byte = src.view(pos, 1);
+        const bool chunk = op_byte && (*op_byte)[0] == std::byte{wire::kChunk};
         if (limit == size) {
-          if (b[pos] == std::byte{wire::kChunk}) ++report.chunks_lost;
-          mark_truncated(pos, b[pos] == std::byte{wire::kChunk} ? "chunk cut short" : "record header cut short");
+          if (chunk) ++report.chunks_lost;
+          mark_truncated(pos, chunk ? "chunk cut short" : "record header cut short");
         } else {
           report.bytes_unreadable += left;
           note("data section: " + std::to_string(left) + " stray bytes before the summary");
         }
         return;
       }
-      wire::In h(b.subspan(pos, wire::kRecordPrefix));
+      auto prefix = src.view(pos, wire::kRecordPrefix);
+      if (!prefix) {
+        mark_unreadable(pos, prefix.status());
+        return;
+      }
+      wire::In h(*prefix);
       uint8_t op = 0;
       uint64_t len = 0;
       (void)h.u8(op);
@@ -476,75 +626,109 @@ struct Reader::Impl {
         return;
       }
       const uint64_t content_pos = pos + wire::kRecordPrefix;
-      const auto content = b.subspan(content_pos, len);
+      if (op != wire::kDataEnd) {
+        data_crc.update(*prefix);
+        crc_pos = content_pos;
+      }
       if (first && op != wire::kHeader) note("first record is not a Header");
-      switch (op) {
-        case wire::kHeader: {
-          wire::In in(content);
-          if (!first || !in.str(profile) || !in.str(library)) note("unexpected or malformed Header record");
-          break;
-        }
-        case wire::kSchema: {
-          SchemaInfo s;
-          if (parse_schema(content, s)) {
-            add_schema(std::move(s));
-          } else {
-            note("malformed Schema record at offset " + offset_str(pos));
-          }
-          break;
-        }
-        case wire::kChannel: {
-          ChannelInfo c;
-          if (parse_channel(content, c)) {
-            add_channel(std::move(c));
-          } else {
-            note("malformed Channel record at offset " + offset_str(pos));
-          }
-          break;
-        }
-        case wire::kMessage: {
-          Entry e{};
-          if (message_entry(content, content_pos, kNoChunk, e)) {
-            entries.push_back(e);
-          } else {
-            note("malformed Message record at offset " + offset_str(pos));
-          }
-          break;
-        }
-        case wire::kChunk:
-          process_chunk(pos, content_pos, content);
-          break;
-        case wire::kMetadata: {
-          MetadataRecord m;
-          if (parse_metadata(content, m)) {
-            metadata_map.try_emplace(pos, std::move(m));
-          } else {
-            note("malformed Metadata record at offset " + offset_str(pos));
-          }
-          break;
-        }
-        case wire::kDataEnd: {
-          wire::In in(content);
-          uint32_t crc = 0;
-          if (in.u32(crc) && crc != 0 && crc32(b.subspan(0, pos)) != crc) {
-            report.data_crc_mismatch = true;
-            note("data section CRC mismatch");
-          }
-          data_end = true;
-          break;
-        }
-        case wire::kFooter:
-          // No DataEnd: a file that skipped it. Check the closing magic.
-          if (size - (content_pos + len) < wire::kMagicSize ||
-              std::memcmp(b.data() + content_pos + len, wire::kMagic, wire::kMagicSize) != 0)
-            mark_truncated(content_pos + len, "closing magic");
+      // The records whose content is parsed; the others (MessageIndex,
+      // Attachment, unknown) are only fed to the CRC.
+      const bool parsed = op == wire::kHeader || op == wire::kSchema || op == wire::kChannel || op == wire::kMessage ||
+                          op == wire::kChunk || op == wire::kMetadata || op == wire::kDataEnd;
+      // A chunk may be its compressed records plus a header past the
+      // uncompressed limit; any other record this large is damage.
+      const uint64_t max_content = opts.max_chunk_uncompressed_bytes + (op == wire::kChunk ? uint64_t{1} << 20 : 0);
+      std::span<const std::byte> content;
+      if (parsed && len <= max_content) {
+        auto v = src.view(content_pos, len);
+        if (!v) {
+          mark_unreadable(content_pos, v.status());
           return;
-        default:
-          break;  // MessageIndex, Attachment, unknown: nothing to keep
+        }
+        content = *v;
+        if (op != wire::kDataEnd) {
+          data_crc.update(content);
+          crc_pos = content_pos + len;
+        }
+      } else if (parsed) {
+        if (op == wire::kChunk) {
+          lose_chunk(pos, "record of " + std::to_string(len) + " bytes above the reader's limit");
+        } else {
+          note("record at offset " + offset_str(pos) + " of " + std::to_string(len) +
+               " bytes above the reader's limit, skipped");
+        }
+      }
+      const bool have_content = content.size() == len;
+      if (op == wire::kDataEnd) {
+        wire::In in(content);
+        uint32_t crc = 0;
+        if (have_content && in.u32(crc) && crc != 0 && data_crc.value() != crc) {
+          report.data_crc_mismatch = true;
+          note("data section CRC mismatch");
+        }
+        data_end = true;
+      } else if (have_content) {
+        switch (op) {
+          case wire::kHeader: {
+            wire::In in(content);
+            if (!first || !in.str(profile) || !in.str(library)) note("unexpected or malformed Header record");
+            break;
+          }
+          case wire::kSchema: {
+            SchemaInfo s;
+            if (parse_schema(content, s)) {
+              add_schema(std::move(s));
+            } else {
+              note("malformed Schema record at offset " + offset_str(pos));
+            }
+            break;
+          }
+          case wire::kChannel: {
+            ChannelInfo c;
+            if (parse_channel(content, c)) {
+              add_channel(std::move(c));
+            } else {
+              note("malformed Channel record at offset " + offset_str(pos));
+            }
+            break;
+          }
+          case wire::kMessage: {
+            Entry e{};
+            if (message_entry(content, content_pos, kNoChunk, e)) {
+              entries.push_back(e);
+            } else {
+              note("malformed Message record at offset " + offset_str(pos));
+            }
+            break;
+          }
+          case wire::kChunk:
+            process_chunk(pos, content_pos, content);
+            break;
+          case wire::kMetadata: {
+            MetadataRecord m;
+            if (parse_metadata(content, m)) {
+              metadata_map.try_emplace(pos, std::move(m));
+            } else {
+              note("malformed Metadata record at offset " + offset_str(pos));
+            }
+            break;
+          }
+          default:
+            break;
+        }
+      }
+      if (op == wire::kFooter) {
+        // No DataEnd: a file that skipped it. Check the closing magic.
+        auto magic = size - (content_pos + len) < wire::kMagicSize ? Result<std::span<const std::byte>>(Status(ErrorCode::kTruncated, ""))
+                                                                   : src.view(content_pos + len, wire::kMagicSize);
+        if (!magic || std::memcmp(magic->data(), wire::kMagic, wire::kMagicSize) != 0)
+          mark_truncated(content_pos + len, "closing magic");
+        return;
       }
       first = false;
       pos = content_pos + len;
       if (data_end) break;
+      if (!crc_to(pos)) return;
     }
     if (!data_end) {
       if (limit == size && !report.truncated) mark_truncated(pos, "data section");
@@ -558,7 +742,12 @@ struct Reader::Impl {
         mark_truncated(pos, "summary record");
         return;
       }
-      wire::In h(b.subspan(pos, wire::kRecordPrefix));
+      auto prefix = src.view(pos, wire::kRecordPrefix);
+      if (!prefix) {
+        mark_unreadable(pos, prefix.status());
+        return;
+      }
+      wire::In h(*prefix);
       uint8_t op = 0;
       uint64_t len = 0;
       (void)h.u8(op);
@@ -569,7 +758,9 @@ struct Reader::Impl {
       }
       pos += wire::kRecordPrefix + len;
       if (op == wire::kFooter) {
-        if (size - pos < wire::kMagicSize || std::memcmp(b.data() + pos, wire::kMagic, wire::kMagicSize) != 0)
+        auto magic = size - pos < wire::kMagicSize ? Result<std::span<const std::byte>>(Status(ErrorCode::kTruncated, ""))
+                                                   : src.view(pos, wire::kMagicSize);
+        if (!magic || std::memcmp(magic->data(), wire::kMagic, wire::kMagicSize) != 0)
           mark_truncated(pos, "closing magic");
         return;
       }
@@ -577,21 +768,22 @@ struct Reader::Impl {
   }
 
   Status load() {
-    const auto b = bytes();
-    if (b.size() < wire::kMagicSize) {
-      if (b.empty() || std::memcmp(b.data(), wire::kMagic, b.size()) == 0)
-        return Status(ErrorCode::kTruncated, "mcap: " + std::to_string(b.size()) +
-                                                 " bytes, shorter than the 8-byte magic");
+    const uint64_t size = src.size();
+    auto head = src.view(0, std::min<uint64_t>(size, wire::kMagicSize));
+    if (!head) return head.status();
+    if (size < wire::kMagicSize) {
+      if (size == 0 || std::memcmp(head->data(), wire::kMagic, head->size()) == 0)
+        return Status(ErrorCode::kTruncated, "mcap: " + std::to_string(size) + " bytes, shorter than the 8-byte magic");
       return Status(ErrorCode::kCorrupt, "mcap: not an MCAP file (bad magic)");
     }
-    if (std::memcmp(b.data(), wire::kMagic, wire::kMagicSize) != 0)
+    if (std::memcmp(head->data(), wire::kMagic, wire::kMagicSize) != 0)
       return Status(ErrorCode::kCorrupt, "mcap: not an MCAP file (bad magic)");
 
     std::string why;
     uint64_t summary_start = 0;
     report.summary_present = load_summary(why, summary_start);
     if (!why.empty()) note("summary unusable (" + why + "), statistics computed from a linear scan");
-    scan(report.summary_present ? summary_start : b.size());
+    scan(report.summary_present ? summary_start : size);
 
     std::stable_sort(entries.begin(), entries.end(),
                      [](const Entry& a, const Entry& c) { return a.log_time < c.log_time; });
@@ -618,19 +810,20 @@ struct Reader::Impl {
   // Metadata records named by the summary's MetadataIndex that the scan did
   // not reach (it stopped at damage before them).
   void metadata_from_index() {
-    const auto b = bytes();
+    const uint64_t size = src.size();
     for (const MetadataIndexInfo& mi : metadata_indexes) {
       if (metadata_map.count(mi.offset) != 0) continue;
-      const uint64_t size = b.size();
       bool ok = mi.offset >= wire::kMagicSize && mi.offset <= size && mi.length >= wire::kRecordPrefix &&
-                mi.length <= size - mi.offset;
+                mi.length <= size - mi.offset && mi.length <= opts.max_chunk_uncompressed_bytes;
       MetadataRecord m;
       if (ok) {
-        wire::In h(b.subspan(mi.offset, wire::kRecordPrefix));
+        auto record = src.view(mi.offset, mi.length);
+        ok = static_cast<bool>(record);
+        wire::In h(ok ? record->subspan(0, wire::kRecordPrefix) : std::span<const std::byte>());
         uint8_t op = 0;
         uint64_t len = 0;
-        ok = h.u8(op) && h.u64(len) && op == wire::kMetadata && len == mi.length - wire::kRecordPrefix &&
-             parse_metadata(b.subspan(mi.offset + wire::kRecordPrefix, len), m);
+        ok = ok && h.u8(op) && h.u64(len) && op == wire::kMetadata && len == mi.length - wire::kRecordPrefix &&
+             parse_metadata(record->subspan(wire::kRecordPrefix, len), m);
       }
       if (ok) {
         metadata_map.emplace(mi.offset, std::move(m));
@@ -649,44 +842,12 @@ Reader::~Reader() = default;
 Reader::Reader(Reader&&) noexcept = default;
 Reader& Reader::operator=(Reader&&) noexcept = default;
 
-namespace {
-Status read_whole_file(const std::string& path, std::vector<std::byte>& out) {
-  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
-  if (fd < 0) {
-    const int e = errno;
-    return Status(e == ENOENT ? ErrorCode::kNotFound : ErrorCode::kIo,
-                  "mcap: cannot open '" + path + "': " + std::strerror(e));
-  }
-  struct stat st{};
-  if (::fstat(fd, &st) != 0 || !S_ISREG(st.st_mode)) {
-    ::close(fd);
-    return Status(ErrorCode::kIo, "mcap: '" + path + "' is not a regular file");
-  }
-  out.resize(static_cast<std::size_t>(st.st_size));
-  std::size_t done = 0;
-  while (done < out.size()) {
-    const ssize_t n = ::read(fd, out.data() + done, out.size() - done);
-    if (n < 0 && errno == EINTR) continue;
-    if (n < 0) {
-      const int e = errno;
-      ::close(fd);
-      return Status(ErrorCode::kIo, "mcap: read of '" + path + "' failed: " + std::strerror(e));
-    }
-    if (n == 0) break;  // file shrank while reading: treat what we have as the file
-    done += static_cast<std::size_t>(n);
-  }
-  out.resize(done);
-  ::close(fd);
-  return Status::ok();
-}
-}  // namespace
-
 Status Reader::open(const std::string& path) {
   const ReaderOptions opts = impl_ ? impl_->opts : ReaderOptions{};
   try {
     impl_ = std::make_unique<Impl>();
     impl_->opts = opts;
-    if (Status s = read_whole_file(path, impl_->file); !s) return s;
+    if (Status s = impl_->src.set_file(path, opts.read_window_bytes); !s) return s;
     return impl_->load();
   } catch (const std::bad_alloc&) {
     return Status(ErrorCode::kCapacity, "mcap: out of memory reading '" + path + "'");
@@ -700,7 +861,7 @@ Status Reader::open_memory(std::span<const std::byte> bytes) {
   try {
     impl_ = std::make_unique<Impl>();
     impl_->opts = opts;
-    impl_->file.assign(bytes.begin(), bytes.end());
+    impl_->src.set_memory(bytes);
     return impl_->load();
   } catch (const std::bad_alloc&) {
     return Status(ErrorCode::kCapacity, "mcap: out of memory");
@@ -726,32 +887,36 @@ uint64_t Reader::message_count(uint16_t channel_id) const {
 uint64_t Reader::start_time_ns() const { return impl_->stats().start_time; }
 uint64_t Reader::end_time_ns() const { return impl_->stats().end_time; }
 uint64_t Reader::readable_message_count() const { return impl_->entries.size(); }
+uint64_t Reader::buffered_bytes() const {
+  const Impl& r = *impl_;
+  uint64_t n = r.src.buffered_bytes() + r.resident_bytes + r.scratch_capacity + r.entries.capacity() * sizeof(Entry);
+  for (const CacheSlot& s : r.cache) n += s.capacity;
+  return n;
+}
 
 bool Reader::next(MessageView& out) {
   Impl& r = *impl_;
   if (!r.last_status || r.cursor >= r.entries.size()) return false;
   const Entry& e = r.entries[r.cursor];
   std::span<const std::byte> base;
-  if (e.chunk == kNoChunk) {
-    base = r.bytes();
-  } else {
-    try {
-      auto d = r.chunk_data(e.chunk);
-      if (!d) {
-        r.last_status = d.status();
-        return false;
-      }
-      base = *d;
-    } catch (const std::bad_alloc&) {
-      r.last_status = Status(ErrorCode::kCapacity, "mcap: out of memory decompressing a chunk");
+  uint64_t offset = e.data_offset;
+  try {
+    auto d = e.chunk == kNoChunk ? r.src.view(e.data_offset, e.data_length) : r.chunk_data(e.chunk);
+    if (!d) {
+      r.last_status = d.status();
       return false;
     }
+    base = *d;
+    if (e.chunk == kNoChunk) offset = 0;
+  } catch (const std::bad_alloc&) {
+    r.last_status = Status(ErrorCode::kCapacity, "mcap: out of memory reading a message");
+    return false;
   }
   out.channel_id = e.channel;
   out.sequence = e.sequence;
   out.log_time_ns = e.log_time;
   out.publish_time_ns = e.publish_time;
-  out.data = base.subspan(e.data_offset, e.data_length);
+  out.data = base.subspan(offset, e.data_length);
   ++r.cursor;
   return true;
 }

@@ -20,6 +20,7 @@
 
 #include "platform/mcap/crc32.hpp"
 #include "platform/mcap/mcap.hpp"
+#include "platform/runtime/alloc_hook.hpp"
 
 namespace rivermap::mcap {
 namespace {
@@ -606,10 +607,128 @@ TEST_P(Damage, RandomMutationsNeverCrash) {
   std::remove(path.c_str());
 }
 
+// open() reads the file through a window with pread; open_memory() has the
+// bytes. Both must see the same file in every state of damage. The window is
+// 61 bytes so that records straddle reads, and the resident budget keeps some
+// chunks and re-reads the others.
+TEST_P(Damage, FileAndMemoryReadTheSameDamage) {
+  WriterOptions opts;
+  opts.compression = GetParam();
+  opts.chunk_size_bytes = 2500;
+  const std::string path = temp_path("agree");
+  (void)write_sample(path, opts, 300);
+  const Bytes original = read_file(path);
+  std::vector<Bytes> files{original};
+  for (std::size_t k = 1; k < 40; ++k) files.emplace_back(original.begin(), original.begin() + static_cast<std::ptrdiff_t>(original.size() * k / 40));
+  std::mt19937 rng(99);
+  for (int i = 0; i < 60; ++i) {
+    Bytes f = original;
+    const int flips = 1 + static_cast<int>(rng() % 4);
+    for (int j = 0; j < flips; ++j) f[rng() % f.size()] ^= std::byte(static_cast<uint8_t>(1 + rng() % 255));
+    files.push_back(std::move(f));
+  }
+  ReaderOptions ro;
+  ro.read_window_bytes = 61;
+  ro.resident_decompressed_budget_bytes = 20000;
+  const std::string damaged = temp_path("agree_damaged");
+  // The variants cover each kind of loss.
+  int crc_mismatches = 0, cuts = 0, lost_chunks = 0, no_summary = 0, errors = 0;
+  for (std::size_t i = 0; i < files.size(); ++i) {
+    SCOPED_TRACE("variant " + std::to_string(i) + " of " + std::to_string(files[i].size()) + " bytes");
+    write_bytes(damaged, files[i]);
+    Reader mem(ro);
+    Reader file(ro);
+    const Status ms = mem.open_memory(files[i]);
+    const Status fs = file.open(damaged);
+    ASSERT_EQ(ms.code(), fs.code()) << ms.to_string() << " / " << fs.to_string();
+    errors += ms.is_ok() ? 0 : 1;
+    if (!ms.is_ok()) continue;
+    const RecoveryReport& a = mem.recovery();
+    const RecoveryReport& b = file.recovery();
+    crc_mismatches += a.data_crc_mismatch ? 1 : 0;
+    cuts += a.truncated ? 1 : 0;
+    lost_chunks += a.chunks_lost > 0 ? 1 : 0;
+    no_summary += a.summary_present ? 0 : 1;
+    EXPECT_EQ(a.summary_present, b.summary_present);
+    EXPECT_EQ(a.truncated, b.truncated);
+    EXPECT_EQ(a.data_crc_mismatch, b.data_crc_mismatch);
+    EXPECT_EQ(a.bytes_unreadable, b.bytes_unreadable);
+    EXPECT_EQ(a.chunks_lost, b.chunks_lost);
+    EXPECT_EQ(a.detail, b.detail);
+    EXPECT_EQ(mem.message_count(), file.message_count());
+    EXPECT_EQ(mem.channels().size(), file.channels().size());
+    EXPECT_EQ(mem.metadata().size(), file.metadata().size());
+    const auto want = read_all(mem);
+    EXPECT_TRUE(mem.last_status().is_ok());
+    expect_same(read_all(file), want);
+    EXPECT_TRUE(file.last_status().is_ok()) << file.last_status().to_string();
+    // A second pass, after rewind, reads the non-resident chunks again.
+    ASSERT_TRUE(file.rewind().is_ok());
+    expect_same(read_all(file), want);
+  }
+  EXPECT_GT(crc_mismatches, 0);
+  EXPECT_GT(cuts, 0);
+  EXPECT_GT(lost_chunks, 0);
+  EXPECT_GT(no_summary, 0);
+  std::printf("variants %zu: crc mismatch %d, cut %d, chunk lost %d, no summary %d, open error %d\n", files.size(),
+              crc_mismatches, cuts, lost_chunks, no_summary, errors);
+  std::remove(damaged.c_str());
+  std::remove(path.c_str());
+}
+
 INSTANTIATE_TEST_SUITE_P(Compressions, Damage,
                          ::testing::Values(Compression::kNone, Compression::kZstd, Compression::kLz4),
                          [](const auto& info) { return std::string(info.param == Compression::kNone ? "none" :
                                                                    info.param == Compression::kZstd ? "zstd" : "lz4"); });
+
+// A recording larger than any buffer: open() reads it a record at a time,
+// so what the reader allocates and holds stays a few chunks, not the file.
+TEST(Reader, FileMemoryDoesNotGrowWithTheFile) {
+  constexpr uint32_t kMessages = 64;
+  constexpr std::size_t kMessageBytes = std::size_t{1} << 20;
+  WriterOptions opts;
+  opts.compression = Compression::kNone;
+  const std::string path = temp_path("large");
+  {
+    Writer w;
+    ASSERT_TRUE(w.open(path, opts).is_ok());
+    auto ch = w.add_channel(0, "/camera/image", "raw");
+    ASSERT_TRUE(ch.is_ok());
+    Bytes data(kMessageBytes);
+    for (uint32_t i = 0; i < kMessages; ++i) {
+      std::fill(data.begin(), data.end(), std::byte(static_cast<uint8_t>(i)));
+      ASSERT_TRUE(w.write(*ch, i, 1000 + i, 1000 + i, data).is_ok());
+    }
+    ASSERT_TRUE(w.close().is_ok());
+  }
+  const uint64_t file_bytes = kMessages * kMessageBytes;
+  ReaderOptions ro;
+  ro.resident_decompressed_budget_bytes = 0;
+  const uint64_t allocated_before = runtime::thread_allocated_bytes();
+  Reader r(ro);
+  ASSERT_TRUE(r.open(path).is_ok());
+  MessageView m;
+  uint32_t n = 0;
+  while (r.next(m)) {
+    ASSERT_EQ(m.data.size(), kMessageBytes);
+    EXPECT_EQ(m.data.front(), std::byte(static_cast<uint8_t>(n)));
+    EXPECT_EQ(m.data.back(), std::byte(static_cast<uint8_t>(n)));
+    ++n;
+  }
+  EXPECT_TRUE(r.last_status().is_ok());
+  EXPECT_EQ(n, kMessages);
+  EXPECT_FALSE(r.recovery().truncated);
+  EXPECT_FALSE(r.recovery().data_crc_mismatch);
+  // The window and the chunk buffers (4 slots): a chunk holds one message.
+  EXPECT_LT(r.buffered_bytes(), 8 * kMessageBytes);
+  // Everything the reader asked for on the way, frees not subtracted.
+  EXPECT_LT(runtime::thread_allocated_bytes() - allocated_before, file_bytes / 4);
+  // open_memory() holds the copy.
+  Reader whole(ro);
+  ASSERT_TRUE(whole.open_memory(read_file(path)).is_ok());
+  EXPECT_GE(whole.buffered_bytes(), file_bytes);
+  std::remove(path.c_str());
+}
 
 TEST(Reader, MissingFileIsNotFoundWithPath) {
   Reader r;
