@@ -1,6 +1,8 @@
 #include "modules/velocity_limits/local_map.hpp"
 
 #include <algorithm>
+#include <bit>
+#include <cassert>
 #include <cmath>
 #include <limits>
 
@@ -120,8 +122,7 @@ CoarseFreeGrid::Walk::Walk(const CoarseFreeGrid& grid, const Eigen::Vector3d& a,
       t_max_[i] = std::numeric_limits<double>::infinity();
     }
   }
-  if (t_max_[1] < t_max_[ax_]) ax_ = 1;
-  if (t_max_[2] < t_max_[ax_]) ax_ = 2;
+  ax_ = next_axis(t_max_);
   inside_ = tracked_ = grid.in_box({c_[0], c_[1], c_[2]});
   if (!tracked_) return;
   // Ring coordinates and strides of index(): i = (m2 * n1 + m1) * n0 + m0.
@@ -144,9 +145,7 @@ bool CoarseFreeGrid::Walk::advance() {
   const int ax = ax_;
   c_[ax] += step_[ax];
   t_max_[ax] += t_delta_[ax];
-  ax_ = 0;
-  if (t_max_[1] < t_max_[ax_]) ax_ = 1;
-  if (t_max_[2] < t_max_[ax_]) ax_ = 2;
+  ax_ = next_axis(t_max_);
   if (!tracked_) return grid_.in_box({c_[0], c_[1], c_[2]});
   if (!inside_) return false;
   if (c_[ax] < grid_.lo_(ax) || c_[ax] >= grid_.hi_(ax)) {
@@ -224,16 +223,82 @@ class MapTree final : public octomap::OcTree {
     octomap::OcTreeKey key;
     return coordToKeyChecked(p, key) ? find(key) : nullptr;
   }
-  // updateNode(key, hit, lazy) without its early-exit search (the caller has
-  // just done that one).
-  void update_leaf(const octomap::OcTreeKey& key, bool hit) {
-    bool created_root = false;
+  // find(key, depth) that starts from the last descent's path where both
+  // keys' paths agree, instead of from the root: the keys of one insert come
+  // ray by ray, so neighbours share all but the last levels, and the deep
+  // levels are the cache misses. The path holds pointers, so call
+  // forget_path() before a pass whenever anything may have deleted a node
+  // since the last one (pruning, eviction); creating nodes keeps it valid.
+  octomap::OcTreeNode* find_on_path(const octomap::OcTreeKey& key, unsigned depth = kTreeDepth) {
+    if (root == nullptr) {
+      path_depth_ = -1;
+      return nullptr;
+    }
+    unsigned d = 0;
+    if (path_depth_ < 0) {
+      path_[0] = root;
+    } else {
+      const unsigned diff = static_cast<unsigned>((key[0] ^ last_key_[0]) | (key[1] ^ last_key_[1]) | (key[2] ^ last_key_[2]));
+      const unsigned shared = kTreeDepth - static_cast<unsigned>(std::bit_width(diff));
+      d = std::min({shared, static_cast<unsigned>(path_depth_), depth});
+    }
+    last_key_ = key;
+    octomap::OcTreeNode* n = path_[d];
+    for (; d < depth; ++d) {
+      octomap::AbstractOcTreeNode** ch = ChildrenAccess::of(n);
+      path_depth_ = static_cast<int>(d);
+      if (ch == nullptr) return n;
+      const unsigned bit = kTreeDepth - 1 - d;
+      const unsigned pos = ((key[0] >> bit) & 1u) | (((key[1] >> bit) & 1u) << 1) | (((key[2] >> bit) & 1u) << 2);
+      if (ch[pos] == nullptr) {
+        for (int i = 0; i < 8; ++i)
+          if (ch[i] != nullptr) return nullptr;
+        return n;
+      }
+      n = static_cast<octomap::OcTreeNode*>(ch[pos]);
+      path_[d + 1] = n;
+    }
+    path_depth_ = static_cast<int>(depth);
+    return n;
+  }
+  void forget_path() { path_depth_ = -1; }
+
+  // updateNode(key, hit, lazy) for the key find_on_path() just looked up,
+  // from the deepest node that lookup reached: OctoMap's updateNodeRecurs
+  // step for step below it (a pruned leaf is expanded, a missing child
+  // created), so the tree is the same as after updateNode.
+  void update_leaf_on_path(const octomap::OcTreeKey& key, bool hit) {
+    assert(path_depth_ < 0 || last_key_ == key);
+    bool created = false;
     if (root == nullptr) {
       root = new octomap::OcTreeNode();
       ++tree_size;
-      created_root = true;
+      created = true;
+      path_[0] = root;
+      path_depth_ = 0;
+      last_key_ = key;
+    } else if (path_depth_ < 0) {
+      (void)find_on_path(key);
     }
-    updateNodeRecurs(root, created_root, key, 0, hit ? prob_hit_log : prob_miss_log, true);
+    auto d = static_cast<unsigned>(path_depth_);
+    octomap::OcTreeNode* n = path_[d];
+    for (; d < kTreeDepth; ++d) {
+      const unsigned pos = octomap::computeChildIdx(key, static_cast<int>(kTreeDepth - 1 - d));
+      bool created_child = false;
+      if (!nodeChildExists(n, pos)) {
+        if (!nodeHasChildren(n) && !created) {
+          expandNode(n);
+        } else {
+          createNodeChild(n, pos);
+          created_child = true;
+        }
+      }
+      created = created_child;
+      n = getNodeChild(n, pos);
+      path_[d + 1] = n;
+    }
+    path_depth_ = static_cast<int>(kTreeDepth);
+    updateNodeLogOdds(n, hit ? prob_hit_log : prob_miss_log);
   }
 
   // Removes nodes whose cube is not inside [lo, hi) (map frame), deleting at
@@ -337,6 +402,11 @@ class MapTree final : public octomap::OcTree {
 
   std::size_t budget_ = 0;
   bool keep_occupied_;
+  // find_on_path(): path_[d] is the node at depth d on last_key_'s path for
+  // d <= path_depth_ (-1: no path).
+  std::array<octomap::OcTreeNode*, kTreeDepth + 1> path_{};
+  octomap::OcTreeKey last_key_;
+  int path_depth_ = -1;
   octomap::point3d lo_;
   octomap::point3d hi_;
   std::size_t removed_ = 0;
@@ -558,9 +628,7 @@ void LocalMap::add_fine_segment(const octomap::point3d& a, const octomap::point3
         return;
       }
     }
-    int ax = 0;
-    if (t_max[1] < t_max[ax]) ax = 1;
-    if (t_max[2] < t_max[ax]) ax = 2;
+    const int ax = detail::next_axis(t_max);
     if (t_max[ax] > 1.0 || steps_left-- <= 0) return;
     key[ax] = static_cast<octomap::key_type>(static_cast<int>(key[ax]) + step[ax]);
     t_max[ax] += t_delta[ax];
@@ -638,8 +706,9 @@ void LocalMap::insert_chunk(const octomap::point3d& o, std::span<const MapPoint>
   const float clamp_min = tree_->getClampingThresMinLog();
   const float clamp_max = tree_->getClampingThresMaxLog();
   const float occupied = tree_->getOccupancyThresLog();
+  tree_->forget_path();
   const auto no_op = [&](const octomap::OcTreeKey& key, bool hit) {
-    const octomap::OcTreeNode* leaf = tree_->find(key);
+    const octomap::OcTreeNode* leaf = tree_->find_on_path(key);
     if (leaf == nullptr) return false;
     const float l = leaf->getLogOdds();
     return hit ? l >= clamp_max : (l <= clamp_min || (config_.keep_occupied && l > occupied));
@@ -651,7 +720,7 @@ void LocalMap::insert_chunk(const octomap::point3d& o, std::span<const MapPoint>
     if (!pool_headroom()) break;
     ++applied_endpoints;
     if (no_op(key, true)) continue;
-    tree_->update_leaf(key, true);
+    tree_->update_leaf_on_path(key, true);
     endpoints_[changed_endpoints++] = key;
   }
   std::size_t changed_free = 0;
@@ -660,7 +729,7 @@ void LocalMap::insert_chunk(const octomap::point3d& o, std::span<const MapPoint>
       if (!pool_headroom()) break;
       ++applied_free;
       if (no_op(key, false)) continue;
-      tree_->update_leaf(key, false);
+      tree_->update_leaf_on_path(key, false);
       free_cells_[changed_free++] = key;
     }
   }
@@ -691,8 +760,9 @@ void LocalMap::update_inner_nodes() {
       const octomap::OcTreeKey parent(k[0] & mask, k[1] & mask, k[2] & mask);
       if (free_set_.insert(pack(parent))) level_b_.push_back(parent);
     }
+    tree_->forget_path();  // the last level pruned nodes
     for (const octomap::OcTreeKey& k : level_b_) {
-      octomap::OcTreeNode* node = tree_->find(k, depth);
+      octomap::OcTreeNode* node = tree_->find_on_path(k, depth);
       if (node == nullptr || !tree_->nodeHasChildren(node)) continue;
       if (!tree_->pruneNode(node)) node->updateOccupancyChildren();
     }

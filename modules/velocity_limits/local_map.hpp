@@ -56,7 +56,13 @@
 //          An update that cannot change its leaf (clamped already, or an
 //          occupied leaf under a free ray) is skipped with its branch: ~60 %
 //          of a scan's free cells on the smoke mission (2181 of 5430 change;
-//          counted once in a scratch build, 2026-12-24).
+//          counted once in a scratch build, 2026-12-24). The leaf lookups and
+//          updates resume from the previous key's path (keys come ray by ray);
+//          with that and the branch-free walk axis, the deterministic replay
+//          of the smoke mission with graph [sensor_watchdog,
+//          laser_registration, velocity_limits] took 0.9147 of the CPU time
+//          before them (farm-bench, 4 pairs, min 0.8696, max 0.9693; outputs
+//          bit-identical).
 #pragma once
 
 #include <Eigen/Core>
@@ -232,6 +238,14 @@ class NearCube {
   std::array<int, 3> lo_{};
   std::vector<std::uint64_t> bits_;
 };
+
+// The axis of a voxel walk's next step: the smallest t_max, the lower axis on
+// a tie. Written as selects rather than branches, because along a ray the
+// next axis is hard to predict.
+inline int next_axis(const std::array<double, 3>& t_max) {
+  const int a01 = t_max[1] < t_max[0] ? 1 : 0;
+  return t_max[2] < t_max[a01] ? 2 : a01;
+}
 
 // The coarse free map: one bit per coarse cell (set = observed free) over the
 // window's coarse-cell box, addressed as a ring buffer so that moving the

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <random>
 #include <vector>
 
 #include "modules/velocity_limits/test/scan_fixture.hpp"
@@ -301,6 +302,43 @@ TEST(LocalMap, SteadyStateInsertAndQueriesDoNotTouchTheHeap) {
   EXPECT_EQ(heap, 0u);
   EXPECT_GT(map.pool().in_use(0), 0u);
   EXPECT_EQ(map.pool().overflow_count(), 0u);
+}
+
+// Within a scan every distinct cell gets one update and updates of distinct
+// leaves commute, so the order of the points cannot change the tree. The
+// leaf updates resume each descent from the previous key's path: in scan
+// order neighbours share all but the last levels, shuffled they share few,
+// so the two orders take every resume depth and must still agree, leaf for
+// leaf, node for node, while the window moves and evicts.
+TEST(LocalMap, PointOrderDoesNotChangeTheTree) {
+  LocalMap in_order(small_config());
+  LocalMap shuffled(small_config());
+  test::World world;
+  std::vector<MapPoint> scan;
+  std::mt19937 rng(7);
+  for (int i = 0; i < 120; ++i) {
+    const Vector3d o(0.1 * i, 0.02 * i, 0);
+    test::make_scan(world, o, i * M_PI / 40, scan);
+    in_order.recentre(o);
+    shuffled.recentre(o);
+    (void)in_order.insert_scan(o, scan);
+    std::shuffle(scan.begin(), scan.end(), rng);
+    (void)shuffled.insert_scan(o, scan);
+  }
+  ASSERT_EQ(in_order.node_count(), shuffled.node_count());
+  const octomap::OcTree& a = in_order.tree();
+  const octomap::OcTree& b = shuffled.tree();
+  std::size_t leaves = 0;
+  for (auto it = a.begin_leafs(), end = a.end_leafs(); it != end; ++it) {
+    const octomap::OcTreeNode* other = b.search(it.getKey(), it.getDepth());
+    ASSERT_NE(other, nullptr) << it.getCoordinate();
+    EXPECT_FALSE(b.nodeHasChildren(other)) << it.getCoordinate();
+    EXPECT_EQ(other->getLogOdds(), it->getLogOdds()) << it.getCoordinate();
+    ++leaves;
+  }
+  EXPECT_GT(leaves, 10000u);
+  expect_pool_matches_tree(in_order);
+  expect_pool_matches_tree(shuffled);
 }
 
 TEST(LocalMap, BudgetShrinksTheWindowBeforeThePoolRunsOut) {
