@@ -46,6 +46,21 @@ Qos qos_for(const msgs::TopicInfo& t) {
   return {fdds::RELIABLE_RELIABILITY_QOS, fdds::VOLATILE_DURABILITY_QOS, 10, 0};
 }
 
+// Samples an endpoint holds and preallocates: its history depth. With Fast
+// DDS's default (allocated_samples = 100) a reader preallocates 100 payloads
+// of the type's maximum size whatever its depth: one stereo-image writer and
+// reader took 496 MB of heap, 33 MB with these limits (dds_test). Under
+// mlockall all of it is resident: the realtime replay of the bundled mission
+// peaked at 2159 MiB RSS before, 862 MiB after (process_peak_rss_bytes).
+fdds::ResourceLimitsQosPolicy limits_for(const Qos& q) {
+  fdds::ResourceLimitsQosPolicy r;
+  r.max_samples = q.depth;
+  r.max_instances = 1;  // keyless topics
+  r.max_samples_per_instance = q.depth;
+  r.allocated_samples = q.depth;
+  return r;
+}
+
 eprosima::fastrtps::Duration_t to_duration(std::uint32_t ms) {
   return eprosima::fastrtps::Duration_t(static_cast<std::int32_t>(ms / 1000), (ms % 1000) * 1'000'000u);
 }
@@ -228,6 +243,7 @@ Status Participant::ensure_writer(msgs::TopicId id) {
   wq.durability().kind = q.durability;
   wq.history().kind = fdds::KEEP_LAST_HISTORY_QOS;
   wq.history().depth = q.depth;
+  wq.resource_limits() = limits_for(q);
   if (q.deadline_ms > 0) wq.deadline().period = to_duration(q.deadline_ms);
   wq.endpoint().history_memory_policy = eprosima::fastrtps::rtps::PREALLOCATED_WITH_REALLOC_MEMORY_MODE;
   fdds::DataWriter* w = impl_->publisher->create_datawriter(*t, wq);
@@ -261,6 +277,7 @@ Status Participant::subscribe(msgs::TopicId id, SampleHandler handler, std::uint
   rq.durability().kind = q.durability;
   rq.history().kind = fdds::KEEP_LAST_HISTORY_QOS;
   rq.history().depth = q.depth;
+  rq.resource_limits() = limits_for(q);
   if (q.deadline_ms > 0) rq.deadline().period = to_duration(q.deadline_ms);
   rq.endpoint().history_memory_policy = eprosima::fastrtps::rtps::PREALLOCATED_WITH_REALLOC_MEMORY_MODE;
   auto listener = std::make_unique<ReaderListener>(info, std::move(handler));

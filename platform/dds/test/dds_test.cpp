@@ -12,8 +12,10 @@
 // 0..3 on each initial peer (maxInitialPeersRange = 4), so a process that
 // created a fresh pair per test would stop discovering from its third pair on.
 #include "platform/dds/dds.hpp"
+#include "platform/runtime/alloc_hook.hpp"
 
 #include <gtest/gtest.h>
+#include <malloc.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -368,6 +370,46 @@ void log_command(const char* cmd) {
   while (std::fgets(buf, sizeof buf, p) != nullptr) text += buf;
   const int rc = ::pclose(p);
   std::printf("$ %s (exit %d)\n%s", cmd, rc, text.c_str());
+}
+
+// Heap bytes in use in the whole process (DDS allocates on its own threads).
+std::uint64_t heap_in_use() {
+  const struct mallinfo2 m = ::mallinfo2();
+  return m.uordblks + m.hblkhd;
+}
+
+// A writer and a reader of the stereo pair, matched and carrying samples,
+// hold about their history depth of samples at the type's maximum size (2
+// of 4.7 MB each, plus one spare), not the reader's 100 of Fast DDS's
+// default allocated_samples (496 MB here; under the flight runtime's
+// mlockall every byte of it is resident).
+TEST(DdsMemory, EndpointsPreallocateTheirDepthNotAHundredSamples) {
+  Shared* s = shared();
+  ASSERT_NE(s, nullptr);
+  constexpr std::uint64_t kStereoMaxBytes = 2 * msg::IMAGE_MAX_BYTES + 4096;  // two images and their headers
+  constexpr std::uint64_t kDepth = 2;                                         // kSensorLarge
+  const std::uint64_t before = heap_in_use();
+  Inbox<msg::StereoImage> pairs;
+  ASSERT_TRUE(s->pub->ensure_writer(msgs::TopicId::stereo_image).is_ok());
+  std::uint32_t reader = 0;
+  ASSERT_TRUE(s->sub->subscribe(msgs::TopicId::stereo_image, pairs.handler(), &reader).is_ok());
+  ASSERT_TRUE(wait_for([&] { return matched(*s->pub, *s->sub, msgs::TopicId::stereo_image); }));
+  msg::StereoImage pair;
+  pair.left().data().assign(64, 7);
+  pair.right().data().assign(64, 9);
+  int published = 0;
+  const bool received = wait_for([&] {
+    EXPECT_TRUE(s->pub->publish(msgs::TopicId::stereo_image, &pair).is_ok());
+    return ++published >= 8 && pairs.count() >= 4;
+  });
+  const std::uint64_t used = heap_in_use() - before;
+  // The inbox goes with this test: no callback may reach it afterwards.
+  EXPECT_TRUE(s->sub->unsubscribe(reader).is_ok());
+  ASSERT_TRUE(received) << pairs.count() << " pairs received of " << published;
+  // Writer and reader histories, the listener's sample, the inbox's copy.
+  EXPECT_LT(used, (2 * kDepth + 4) * kStereoMaxBytes);
+  std::printf("stereo_image writer + reader, %d samples sent: %llu heap bytes\n", published,
+              static_cast<unsigned long long>(used));
 }
 
 TEST(DdsConfinement, EverySocketIsBoundToLoopbackAndNoMulticastGroupIsJoined) {
