@@ -88,7 +88,9 @@
 //          scan comes 25 ms later: in flight (docs/benchmarks.md "Timing on
 //          recorded data") the waits once put on the insert were the replay
 //          player's. bench_velocity_limits: to_limits p50 1.55 / p99 2.36 ms,
-//          whole step p50 5.634 / p99 10.767 ms.
+//          whole step p50 5.634 / p99 10.767 ms. These predate the
+//          path-resuming leaf updates (local_map.hpp "Cost": 0.9147 of the
+//          CPU of that replay after them).
 #pragma once
 
 #include <array>

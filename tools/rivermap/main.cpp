@@ -1,4 +1,7 @@
 // rivermap: the command line of the river-mapping perception stack.
+#include <pthread.h>
+
+#include <cstddef>
 #include <cstdio>
 #include <cstring>
 #include <string>
@@ -44,6 +47,22 @@ commands:
 exit codes: 0 ok, 1 job failed, 2 usage, 3 bad input file, 4 bad config, 5 device unavailable
 )";
 
+// Threads that do not choose a stack size (Fast DDS's, the replay feed's, the
+// recorder's) get this one instead of RLIMIT_STACK's 8 MiB. Under the flight
+// runtime's mlockall every byte of every stack is resident: 20 such threads
+// held 160 MiB of a realtime replay's RSS. The module threads size their own
+// stacks (platform/flight/thread_table.hpp).
+constexpr std::size_t kDefaultThreadStackBytes = std::size_t{2} << 20;
+
+// Before anything starts a thread: `run` and `fly`, the commands that can lock memory.
+void set_default_thread_stack() {
+  pthread_attr_t attr;
+  if (pthread_attr_init(&attr) != 0) return;
+  const int rc = pthread_attr_setstacksize(&attr, kDefaultThreadStackBytes) == 0 ? pthread_setattr_default_np(&attr) : -1;
+  if (rc != 0) std::fprintf(stderr, "rivermap: could not set the default thread stack size; threads keep the system's\n");
+  (void)pthread_attr_destroy(&attr);
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -54,6 +73,7 @@ int main(int argc, char** argv) {
   }
   const std::string command = argv[1];
   const std::vector<std::string> args(argv + 2, argv + argc);
+  if (command == "run" || command == "fly") set_default_thread_stack();
   if (command == "run") return rivermap::cli::cmd_run(args);
   if (command == "info") return rivermap::cli::cmd_info(args);
   if (command == "record") return rivermap::cli::cmd_record(args);
