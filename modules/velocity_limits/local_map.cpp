@@ -206,18 +206,27 @@ class MapTree final : public octomap::OcTree {
     octomap::OcTreeNode* n = root;
     if (n == nullptr) return nullptr;
     for (unsigned d = 0; d < depth; ++d) {
-      octomap::AbstractOcTreeNode** ch = ChildrenAccess::of(n);
-      if (ch == nullptr) return n;  // pruned: this leaf covers the key
-      const unsigned bit = kTreeDepth - 1 - d;
-      const unsigned pos = ((key[0] >> bit) & 1u) | (((key[1] >> bit) & 1u) << 1) | (((key[2] >> bit) & 1u) << 2);
-      if (ch[pos] == nullptr) {
-        for (int i = 0; i < 8; ++i)
-          if (ch[i] != nullptr) return nullptr;
-        return n;  // an array with no child: OctoMap reads it as a leaf too
-      }
-      n = static_cast<octomap::OcTreeNode*>(ch[pos]);
+      octomap::OcTreeNode* found = nullptr;
+      n = child_on_path(n, key, d, found);
+      if (n == nullptr) return found;
     }
     return n;
+  }
+  // One level of find(): the child of n (at depth d) on key's path, or
+  // nullptr when the search ends at n with `found` as its answer: n itself
+  // when n is a leaf (pruned, or an array with no child, which OctoMap reads
+  // as a leaf too), nullptr when only the key's child is missing.
+  static octomap::OcTreeNode* child_on_path(octomap::OcTreeNode* n, const octomap::OcTreeKey& key, unsigned d,
+                                            octomap::OcTreeNode*& found) {
+    octomap::AbstractOcTreeNode** ch = ChildrenAccess::of(n);
+    found = n;
+    if (ch == nullptr) return nullptr;
+    const unsigned bit = kTreeDepth - 1 - d;
+    const unsigned pos = ((key[0] >> bit) & 1u) | (((key[1] >> bit) & 1u) << 1) | (((key[2] >> bit) & 1u) << 2);
+    if (ch[pos] != nullptr) return static_cast<octomap::OcTreeNode*>(ch[pos]);
+    for (int i = 0; i < 8; ++i)
+      if (ch[i] != nullptr) found = nullptr;
+    return nullptr;
   }
   octomap::OcTreeNode* find(const octomap::point3d& p) const {
     octomap::OcTreeKey key;
@@ -245,17 +254,10 @@ class MapTree final : public octomap::OcTree {
     last_key_ = key;
     octomap::OcTreeNode* n = path_[d];
     for (; d < depth; ++d) {
-      octomap::AbstractOcTreeNode** ch = ChildrenAccess::of(n);
       path_depth_ = static_cast<int>(d);
-      if (ch == nullptr) return n;
-      const unsigned bit = kTreeDepth - 1 - d;
-      const unsigned pos = ((key[0] >> bit) & 1u) | (((key[1] >> bit) & 1u) << 1) | (((key[2] >> bit) & 1u) << 2);
-      if (ch[pos] == nullptr) {
-        for (int i = 0; i < 8; ++i)
-          if (ch[i] != nullptr) return nullptr;
-        return n;
-      }
-      n = static_cast<octomap::OcTreeNode*>(ch[pos]);
+      octomap::OcTreeNode* found = nullptr;
+      n = child_on_path(n, key, d, found);
+      if (n == nullptr) return found;
       path_[d + 1] = n;
     }
     path_depth_ = static_cast<int>(depth);
@@ -268,7 +270,6 @@ class MapTree final : public octomap::OcTree {
   // step for step below it (a pruned leaf is expanded, a missing child
   // created), so the tree is the same as after updateNode.
   void update_leaf_on_path(const octomap::OcTreeKey& key, bool hit) {
-    assert(path_depth_ < 0 || last_key_ == key);
     bool created = false;
     if (root == nullptr) {
       root = new octomap::OcTreeNode();
@@ -277,9 +278,8 @@ class MapTree final : public octomap::OcTree {
       path_[0] = root;
       path_depth_ = 0;
       last_key_ = key;
-    } else if (path_depth_ < 0) {
-      (void)find_on_path(key);
     }
+    assert(path_depth_ >= 0 && last_key_ == key);  // find_on_path(key) came just before
     auto d = static_cast<unsigned>(path_depth_);
     octomap::OcTreeNode* n = path_[d];
     for (; d < kTreeDepth; ++d) {

@@ -21,6 +21,11 @@ namespace rivermap::mcap {
 namespace {
 
 constexpr std::size_t kMessageHead = 2 + 4 + 8 + 8;
+// Bytes read at a time for the CRC of records that are not parsed.
+constexpr uint64_t kCrcReadBytes = uint64_t{1} << 20;
+// A Chunk record may exceed the uncompressed limit by its header and by
+// records that did not compress; this much more is still read.
+constexpr uint64_t kChunkHeaderAllowance = uint64_t{1} << 20;
 constexpr int64_t kNoChunk = -1;
 
 struct Entry {
@@ -262,6 +267,8 @@ struct Reader::Impl {
   Result<std::span<const std::byte>> chunk_data(int64_t i) {
     ChunkSlot& c = chunks[static_cast<std::size_t>(i)];
     if (c.resident) return std::span<const std::byte>(c.resident.get(), c.uncompressed_size);
+    // open_memory()'s views stay valid: an uncompressed chunk is read in place.
+    if (c.compression == Compression::kNone && !src.is_file()) return src.view(c.records_offset, c.compressed_size);
     CacheSlot* slot = &cache[0];
     for (CacheSlot& s : cache) {
       if (s.chunk == i) {
@@ -574,7 +581,7 @@ struct Reader::Impl {
     // parsed; false (and the file marked unreadable) on a read failure.
     const auto crc_to = [&](uint64_t upto) {
       while (crc_pos < upto) {
-        const uint64_t n = std::min<uint64_t>(upto - crc_pos, uint64_t{1} << 20);
+        const uint64_t n = std::min<uint64_t>(upto - crc_pos, kCrcReadBytes);
         auto v = src.view(crc_pos, n);
         if (!v) {
           mark_unreadable(crc_pos, v.status());
@@ -637,7 +644,7 @@ struct Reader::Impl {
                           op == wire::kChunk || op == wire::kMetadata || op == wire::kDataEnd;
       // A chunk may be its compressed records plus a header past the
       // uncompressed limit; any other record this large is damage.
-      const uint64_t max_content = opts.max_chunk_uncompressed_bytes + (op == wire::kChunk ? uint64_t{1} << 20 : 0);
+      const uint64_t max_content = opts.max_chunk_uncompressed_bytes + (op == wire::kChunk ? kChunkHeaderAllowance : 0);
       std::span<const std::byte> content;
       if (parsed && len <= max_content) {
         auto v = src.view(content_pos, len);
