@@ -7,6 +7,8 @@
 #include <opencv2/core/utility.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "modules/stereo_vo/simd.hpp"
+
 namespace rivermap::modules {
 
 namespace {
@@ -204,25 +206,13 @@ bool StereoVo::to_gray(const msg::ImagePlane& plane, int side, std::uint8_t* dst
 }
 
 // cv::remap allocates its block buffers on every call, so the fixed-point maps
-// (CV_16SC2 integer source pixel + CV_16UC1 5+5-bit fraction) are applied here:
-// bilinear with OpenCV's 32x32 interpolation grid, 0 outside the source.
+// (CV_16SC2 integer source pixel + CV_16UC1 5+5-bit fraction) are applied here,
+// by the SIMD twin of the build (simd.hpp): bilinear with OpenCV's 32x32
+// interpolation grid, 0 where the 2x2 block leaves the source.
 void StereoVo::remap_bilinear(const std::uint8_t* src, std::size_t side, std::uint8_t* dst) const {
-  constexpr int kBits = 5, kTab = 1 << kBits, kRound = 1 << (2 * kBits - 1);
   const auto* ofs = reinterpret_cast<const std::int32_t*>(map_xy_[side].data());
-  const std::uint16_t* fa = map_a_[side].data();
   const std::size_t n = static_cast<std::size_t>(w_) * static_cast<std::size_t>(h_);
-  const std::ptrdiff_t stride = w_;
-  for (std::size_t i = 0; i < n; ++i) {
-    const std::int32_t o = ofs[i];
-    if (o < 0) {
-      dst[i] = 0;
-      continue;
-    }
-    const int ax = fa[i] & (kTab - 1), ay = fa[i] >> kBits;
-    const std::uint8_t* p = src + o;
-    const int top = p[0] * (kTab - ax) + p[1] * ax, bottom = p[stride] * (kTab - ax) + p[stride + 1] * ax;
-    dst[i] = static_cast<std::uint8_t>((top * (kTab - ay) + bottom * ay + kRound) >> (2 * kBits));
-  }
+  vo::simd::Native::remap_bilinear(src, n, w_, ofs, map_a_[side].data(), n, dst);
 }
 
 void StereoVo::publish(const msg::StereoImage& m, msg::VoStatus status, const vo::FrameResult& r, bool advances) {

@@ -52,7 +52,9 @@
 // odometry's images, filter planes and four feature sets (~13 MB).
 // Speed (one core, CPU time, bench_stereo_vo on rendered 1024x768 pairs, 22k features per
 // image): ~19 ms per pair, 18-21 ms across runs on the loaded board (detect ~9, match ~7.5,
-// motion ~2.4); EuRoC 752x480: ~8 ms per module step including rectification (odometry ~6.3).
+// motion ~2.4); EuRoC 752x480: ~8 ms per module step including rectification (odometry ~6.3);
+// the SIMD remap (simd.hpp) took the rest of the step (rectification, checks) from a median
+// 1.76 to 1.00 ms (stereo_vo_euroc_test, 10 runs each, 2026-12-25).
 // After configure nothing allocates (tests: test::AllocationScope); OpenCV writes only into
 // headers over these buffers (checked); cv::remap allocates, so the remap is our own;
 // cv::setNumThreads(0) keeps OpenCV's work on this thread. Rebuilding the maps for a new

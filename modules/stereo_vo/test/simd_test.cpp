@@ -5,12 +5,15 @@
 // the same features and the same motion bit for bit.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
 #include <limits>
 #include <random>
 #include <string>
+#include <vector>
 
 #include "modules/stereo_vo/simd.hpp"
 #include "modules/stereo_vo/stereo_odometry.hpp"
@@ -145,6 +148,83 @@ TEST(VoSimd, WholeOdometryIsBitIdenticalOnEitherTwin) {
   }
   EXPECT_EQ(ok_frames, kFrames - 1);  // every pair after the first is tracked
 }
+
+// The remap kernel, against the exact bilinear value at the map's 1/32 px
+// grid point (within 1 DN: two integer roundings) and bit for bit against the
+// portable loop; invalid offsets give 0. The offsets come in runs like a
+// rectification map's (one source pixel per output, or 0-2 with steps back
+// and to the next or previous row, within and beyond the SIMD twins' 16-byte window), at random, and near the
+// end of the source, where the window's loads would leave it; the lengths are
+// not multiples of the SIMD step (the tail is the portable loop's).
+using RemapFn = void (*)(const std::uint8_t*, std::size_t, std::ptrdiff_t, const std::int32_t*, const std::uint16_t*,
+                         std::size_t, std::uint8_t*);
+
+void check_remap(const char* name, RemapFn remap) {
+  SCOPED_TRACE(name);
+  constexpr int kW = 37, kH = 23;  // odd sizes: rows do not start on a step
+  std::mt19937 rng(11);
+  std::uniform_int_distribution<int> byte(0, 255), frac(0, simd::kRemapFracOne - 1), kind(0, 9), run_kind(0, 5);
+  std::uniform_int_distribution<int> col(0, kW - 2), row(0, kH - 2), small_step(0, 2), back(-3, 0);
+  std::vector<std::uint8_t> src(kW * kH);
+  int windowed = 0;  // blocks of eight within the window (the shuffle's case)
+  for (int round = 0; round < 400; ++round) {
+    for (std::uint8_t& x : src) x = static_cast<std::uint8_t>(round % 5 == 0 ? 255 * (byte(rng) & 1) : byte(rng));
+    const std::size_t n = static_cast<std::size_t>(1 + round % 67);
+    std::vector<std::int32_t> ofs(n);
+    std::vector<std::uint16_t> fr(n);
+    std::vector<std::uint8_t> got(n, 7), ref(n, 9);
+    const int rk = run_kind(rng);
+    int x = col(rng), y = rk == 5 ? kH - 2 : row(rng);  // kind 5: the last row, next to the end
+    for (std::size_t i = 0; i < n; ++i) {
+      if (rk == 0) {
+        x = col(rng), y = row(rng);
+      } else {
+        x += rk == 1 ? 1 : (kind(rng) == 0 ? back(rng) : small_step(rng));
+        x = std::clamp(x, 0, kW - 2);
+        if (rk == 4 && kind(rng) == 0) y = std::clamp(y + (kind(rng) < 5 ? 1 : -1), 0, kH - 2);  // a tilted row
+      }
+      ofs[i] = (rk != 1 && kind(rng) == 0) ? -1 : y * kW + x;
+      const int ax = kind(rng) == 1 ? 0 : frac(rng), ay = kind(rng) == 1 ? simd::kRemapFracMask : frac(rng);
+      fr[i] = static_cast<std::uint16_t>(ay << simd::kRemapFracBits | ax);
+    }
+    for (std::size_t i = 0; i + simd::kRemapBlock <= n; i += simd::kRemapBlock) {
+      bool in = ofs[i] >= 0;
+      for (std::size_t k = 1; k < simd::kRemapBlock; ++k)
+        in = in && ofs[i + k] >= ofs[i] && ofs[i + k] - ofs[i] < simd::kRemapWindow;
+      windowed += in ? 1 : 0;
+    }
+    remap(src.data(), src.size(), kW, ofs.data(), fr.data(), n, got.data());
+    simd::Portable::remap_bilinear(src.data(), src.size(), kW, ofs.data(), fr.data(), n, ref.data());
+    for (std::size_t i = 0; i < n; ++i) {
+      ASSERT_EQ(got[i], ref[i]) << "output " << i << " of " << n << ", run kind " << rk;
+      if (ofs[i] < 0) {
+        ASSERT_EQ(got[i], 0);
+        continue;
+      }
+      const double ax = (fr[i] & simd::kRemapFracMask) / double{simd::kRemapFracOne};
+      const double ay = (fr[i] >> simd::kRemapFracBits) / double{simd::kRemapFracOne};
+      const std::uint8_t* p = src.data() + ofs[i];
+      const double exact = (1 - ay) * ((1 - ax) * p[0] + ax * p[1]) + ay * ((1 - ax) * p[kW] + ax * p[kW + 1]);
+      ASSERT_LE(std::abs(got[i] - exact), 1.0) << "output " << i;
+    }
+  }
+  EXPECT_GT(windowed, 300);  // the shuffle path was taken, not only the gather
+}
+
+TEST(VoSimd, PortableRemapIsBilinear) { check_remap(simd::Portable::kName, &simd::Portable::remap_bilinear); }
+
+#if defined(__SSE2__)
+TEST(VoSimd, Sse2RemapMatchesPortable) { check_remap("sse2", &simd::Sse2::remap_bilinear_sse2); }
+
+TEST(VoSimd, Ssse3RemapMatchesPortable) {
+  if (!simd::Sse2::has_ssse3()) GTEST_SKIP() << "this CPU has no SSSE3: the remap runs the SSE2 loop";
+  check_remap("ssse3", &simd::Sse2::remap_bilinear_ssse3);
+}
+#endif
+
+#if defined(__ARM_NEON)
+TEST(VoSimd, NeonRemapMatchesPortable) { check_remap(simd::Neon::kName, &simd::Neon::remap_bilinear); }
+#endif
 
 }  // namespace
 }  // namespace rivermap::vo
