@@ -66,7 +66,8 @@ void write_recording(const std::string& path) {
     cl.stations().push_back(s);
   }
   ASSERT_TRUE(w.write(msgs::topics::gt_river_centerline, cl));
-  // Two thin branches beside the path, and a foliage sphere it flies into.
+  // Two thin branches beside the path, a foliage sphere it flies into, and a
+  // thin branch across it.
   msg::GtObstacleList obs;
   auto add = [&](msg::ObstacleKind kind, std::array<double, 3> p0, std::array<double, 3> p1, double r) {
     msg::GtObstacle o;
@@ -79,6 +80,9 @@ void write_recording(const std::string& path) {
   add(msg::OBSTACLE_BRANCH, {10, 3, 3}, {10, 6, 3}, 0.05);
   add(msg::OBSTACLE_BRANCH, {15, -3, 3}, {15, -6, 3}, 0.05);
   add(msg::OBSTACLE_CANOPY, {6.2, 0, 3}, {6.2, 0, 3}, 0.5);
+  // Across the path near its end: at 1 m/s eq. 6 needs 0.5 + 0.1 + 0.2 =
+  // 0.8 m, so it is reached at the first x > 17.15 m, t = 17.2 s.
+  add(msg::OBSTACLE_BRANCH, {18, -1, 3}, {18, 1, 3}, 0.05);
   ASSERT_TRUE(w.write(msgs::topics::gt_obstacles, obs));
   int next_mask = 0;
   for (int k = 0; k <= kPoseSteps; ++k) {
@@ -148,6 +152,12 @@ void write_run(const std::string& dir, const std::string& recording) {
     p.y_m(world ? 4.0f : -4.0f);
     p.z_m(3.1f);
     c.points().push_back(p);
+    if (world) {  // and one on the branch across the path, 15.2 s before it is reached
+      p.x_m(17.95f);
+      p.y_m(0.0f);
+      p.z_m(3.0f);
+      c.points().push_back(p);
+    }
     ASSERT_TRUE(w.write(msgs::topics::registered_cloud, c));
   }
   // At 5 s the sphere is 0.7 m ahead (safe speed 0.78 m/s) while the vehicle
@@ -217,8 +227,14 @@ TEST_F(EvalCli, GradesKnownErrorsExactly) {
   EXPECT_NEAR(json_number(r.out, "width_mae_m"), 1.0, 1e-9) << r.out;
   EXPECT_EQ(json_number(r.out, "width_stations"), 1) << r.out;
   EXPECT_EQ(json_number(r.out, "width_stations_unobserved"), 1) << r.out;
-  EXPECT_EQ(json_number(r.out, "thin_obstacles_detected"), 1) << r.out;
-  EXPECT_EQ(json_number(r.out, "thin_obstacles_total"), 2) << r.out;
+  EXPECT_EQ(json_number(r.out, "thin_obstacles_detected"), 2) << r.out;
+  EXPECT_EQ(json_number(r.out, "thin_obstacles_total"), 3) << r.out;
+  EXPECT_EQ(json_number(r.out, "thin_obstacles_reached"), 1) << r.out;
+  EXPECT_EQ(json_number(r.out, "thin_obstacles_mapped_in_time"), 1) << r.out;
+  EXPECT_NEAR(json_number(r.out, "thin_obstacle_min_lead_s"), 15.2, 1e-6) << r.out;
+  // At 2 s the vehicle is at (2, 0, 3): the first branch's axis end (10, 3, 3)
+  // is hypot(8, 3) away, its surface 0.05 m nearer; the crossing one's 15.95 m.
+  EXPECT_NEAR(json_number(r.out, "thin_obstacle_min_detect_distance_m"), std::hypot(8.0, 3.0) - 0.05, 1e-6) << r.out;
   EXPECT_EQ(json_number(r.out, "limit_violations"), 1) << r.out;
   EXPECT_EQ(json_number(r.out, "limit_messages"), 2) << r.out;
   // Outputs the run did not produce, or without ground truth, are left out.

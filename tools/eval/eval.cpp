@@ -16,6 +16,7 @@ namespace {
 constexpr double kInf = std::numeric_limits<double>::infinity();
 constexpr double kDegPerRad = 180.0 / M_PI;
 constexpr double kVerticalConeDeg = 45.0;  // beyond this elevation the up/down limits apply
+constexpr double kSecondsPerNs = 1e-9;
 
 Eigen::Vector3d vec(const Vec3& v) { return {v[0], v[1], v[2]}; }
 Eigen::Quaterniond quat(const Quat& q) { return Eigen::Quaterniond(q[0], q[1], q[2], q[3]).normalized(); }
@@ -437,7 +438,7 @@ ThinObstacleDetector::ThinObstacleDetector(std::span<const Obstacle> obstacles, 
     }
     if (passed) candidates_.push_back(o);
   }
-  detected_.assign(candidates_.size(), false);
+  first_seen_ns_.assign(candidates_.size(), kNever);
   for (std::size_t i = 0; i < candidates_.size(); ++i) {
     const Obstacle& o = candidates_[i];
     const double pad = o.radius_m + tolerance_m_;
@@ -451,19 +452,56 @@ ThinObstacleDetector::ThinObstacleDetector(std::span<const Obstacle> obstacles, 
   }
 }
 
-void ThinObstacleDetector::add_points(std::span<const Vec3> points_m) {
+void ThinObstacleDetector::add_points(std::span<const Vec3> points_m, std::uint64_t t_ns) {
   for (const Vec3& p : points_m) {
     if (!finite3(p)) continue;
     auto it = voxels_.find(voxel_key(voxel_of(p[0]), voxel_of(p[1]), voxel_of(p[2])));
     if (it == voxels_.end()) continue;
     for (std::uint32_t i : it->second) {
-      if (!detected_[i] && distance_to_surface(candidates_[i], p).distance_m <= tolerance_m_) detected_[i] = true;
+      if (t_ns < first_seen_ns_[i] && distance_to_surface(candidates_[i], p).distance_m <= tolerance_m_) first_seen_ns_[i] = t_ns;
     }
   }
 }
 
 std::size_t ThinObstacleDetector::detected() const {
-  return static_cast<std::size_t>(std::count(detected_.begin(), detected_.end(), true));
+  return static_cast<std::size_t>(std::count_if(first_seen_ns_.begin(), first_seen_ns_.end(), [](std::uint64_t t) { return t != kNever; }));
+}
+
+StoppingResult ThinObstacleDetector::mapped_before_stopping(std::span<const PoseSample> gt, const SafetyParams& p,
+                                                            double min_thickness_m) const {
+  StoppingResult r;
+  for (std::size_t i = 0; i < candidates_.size(); ++i) {
+    const Obstacle& o = candidates_[i];
+    if (2.0 * o.radius_m < min_thickness_m) continue;
+    if (first_seen_ns_[i] != kNever) {
+      const std::optional<PoseSample> at = interpolate(gt, first_seen_ns_[i]);
+      if (at && finite3(at->position_m)) {
+        const double d = std::max(0.0, distance_to_surface(o, at->position_m).distance_m);
+        r.min_detect_distance_m = r.min_detect_distance_m ? std::min(*r.min_detect_distance_m, d) : d;
+      }
+    }
+    std::optional<std::uint64_t> reach_ns;
+    for (const PoseSample& g : gt) {
+      if (!finite3(g.position_m) || !finite3(g.velocity_m_s)) continue;
+      const SurfacePoint sp = distance_to_surface(o, g.position_m);
+      bool reached = sp.distance_m <= p.margin_m;
+      if (!reached) {
+        const Eigen::Vector3d u = (vec(sp.nearest_m) - vec(g.position_m)).normalized();
+        reached = vec(g.velocity_m_s).dot(u) > safe_speed_m_s(sp.distance_m, p);
+      }
+      if (reached) {
+        reach_ns = g.t_ns;
+        break;
+      }
+    }
+    if (!reach_ns) continue;
+    ++r.reached;
+    if (first_seen_ns_[i] == kNever || first_seen_ns_[i] >= *reach_ns) continue;
+    ++r.mapped_in_time;
+    const double lead_s = static_cast<double>(*reach_ns - first_seen_ns_[i]) * kSecondsPerNs;
+    r.min_lead_s = r.min_lead_s ? std::min(*r.min_lead_s, lead_s) : lead_s;
+  }
+  return r;
 }
 
 // --- Safety -------------------------------------------------------------------

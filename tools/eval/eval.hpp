@@ -257,19 +257,48 @@ bool is_thin(ObstacleKind k);
 // trajectory came within range_m of (over every gt sample).
 // thin_obstacles_detected: of those, the ones with at least one registered
 // point within tolerance_m of the solid capsule (distance_to_surface <= tol).
-// Points are streamed in with add_points() so that clouds need not be kept.
+// Points are streamed in with add_points() so that clouds need not be kept;
+// the first such point's capture time is kept per obstacle (the local map
+// inserts a registered return as occupied in the step that receives it).
+struct SafetyParams {
+  double margin_m = 0.5;       // L_C
+  double reaction_s = 0.1;     // t_a
+  double accel_m_s2 = 5.0;     // a
+  double range_m = 30.0;       // obstacles farther than this are ignored
+};
+// Issue 4's "in the map before the vehicle is within stopping distance of
+// it", for the thin obstacles above at least min_thickness_m thick (2 r):
+// an obstacle is reached at the first gt sample where the vehicle can no
+// longer stop short of it by eq. 6 (the limit_violations rule: D <= L_C, or
+// v_toward > safe_speed(D), D = distance_to_surface, v_toward the velocity
+// towards its nearest surface point). thin_obstacles_reached counts those
+// reached; thin_obstacles_mapped_in_time, those of them detected at a capture
+// time before it; thin_obstacle_min_lead_s, the least (reach time - first
+// detection) over the detected reached ones, nullopt if none. Not vacuous
+// when none is reached: thin_obstacle_min_detect_distance_m, the least
+// distance from the vehicle (gt, interpolated) to an obstacle's surface at
+// its first detection, over every detected one of that thickness.
+struct StoppingResult {
+  std::size_t reached = 0;
+  std::size_t mapped_in_time = 0;
+  std::optional<double> min_lead_s;
+  std::optional<double> min_detect_distance_m;
+};
 class ThinObstacleDetector {
  public:
   ThinObstacleDetector(std::span<const Obstacle> obstacles, std::span<const PoseSample> gt, double range_m,
                        double tolerance_m);
-  void add_points(std::span<const Vec3> points_m);
+  void add_points(std::span<const Vec3> points_m, std::uint64_t t_ns);
   std::size_t total() const { return candidates_.size(); }
   std::size_t detected() const;
+  StoppingResult mapped_before_stopping(std::span<const PoseSample> gt, const SafetyParams& p,
+                                        double min_thickness_m) const;
 
  private:
+  static constexpr std::uint64_t kNever = ~std::uint64_t{0};
   std::int64_t voxel_key(std::int64_t x, std::int64_t y, std::int64_t z) const;
   std::vector<Obstacle> candidates_;
-  std::vector<bool> detected_;
+  std::vector<std::uint64_t> first_seen_ns_;  // kNever: not detected
   std::unordered_map<std::int64_t, std::vector<std::uint32_t>> voxels_;  // voxel -> candidate indices
   double tolerance_m_;
 };
@@ -281,12 +310,6 @@ struct LimitSample {  // a VelocityLimits
   float increment_deg = 0.0f, angle_offset_deg = 0.0f;
   float max_speed_up_m_s = 0.0f, max_speed_down_m_s = 0.0f;
   bool fail_safe = false;
-};
-struct SafetyParams {
-  double margin_m = 0.5;       // L_C
-  double reaction_s = 0.1;     // t_a
-  double accel_m_s2 = 5.0;     // a
-  double range_m = 30.0;       // obstacles farther than this are ignored
 };
 // Largest v with margin + reaction * v + v^2 / accel <= distance (eq. 6, known
 // obstacle); 0 when distance <= margin.

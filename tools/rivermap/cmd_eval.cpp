@@ -42,6 +42,13 @@ truth is absent is reported as n/a (and left out of the JSON).
                                      the same over water cells (gt ground 0): the
                                      lowest occupied height vs the lowest object
   thin_obstacles_detected, thin_obstacles_total   rt/perception/registered_cloud vs rt/gt/obstacles
+  thin_obstacles_reached, thin_obstacles_mapped_in_time, thin_obstacle_min_lead_s,
+  thin_obstacle_min_detect_distance_m
+                                     of those at least --thin-min-thickness-m thick: the ones the
+                                     vehicle came within stopping distance of (eq. 6, the
+                                     --safety-* values), those of them with a registered return
+                                     captured before that, the least time between the two, and
+                                     the least distance to one at its first registered return
   limit_violations, limit_messages   rt/safety/velocity_limits vs true state and rt/gt/obstacles
   deadline_misses                    from summary.json
   river_map_memory_bytes, river_map_memory_budget_pct, canopy_map_memory_bytes,
@@ -52,6 +59,7 @@ options:
   --rpe-segment-m M         RPE segment of gt path length (default 10)
   --thin-range-m M          thin obstacles count when the true path came this close (default 30)
   --detect-tolerance-m M    a point this close to a thin obstacle detects it (default 0.15)
+  --thin-min-thickness-m M  thinnest obstacle the stopping-distance check covers (default 0.05)
   --safety-margin-m M       L_C of eq. 6 (default 0.5)
   --safety-reaction-s S     t_a of eq. 6 (default 0.1)
   --safety-accel-m-s2 A     a of eq. 6 (default 5)
@@ -62,6 +70,7 @@ the recording holds no ground truth.
 constexpr double kDefaultRpeSegmentM = 10.0;
 constexpr double kDefaultThinRangeM = 30.0;
 constexpr double kDefaultDetectToleranceM = 0.15;
+constexpr double kDefaultThinMinThicknessM = 0.05;  // issue 4: obstacles >= 5 cm thick
 
 struct Options {
   std::string run_dir;
@@ -70,6 +79,7 @@ struct Options {
   double rpe_segment_m = kDefaultRpeSegmentM;
   double thin_range_m = kDefaultThinRangeM;
   double detect_tolerance_m = kDefaultDetectToleranceM;
+  double thin_min_thickness_m = kDefaultThinMinThicknessM;
   eval::SafetyParams safety;
 };
 
@@ -239,6 +249,7 @@ int cmd_eval(const std::vector<std::string>& args) {
       o.input_override = args[++i];
     } else if (number_flag("--rpe-segment-m", o.rpe_segment_m) || number_flag("--thin-range-m", o.thin_range_m) ||
                number_flag("--detect-tolerance-m", o.detect_tolerance_m) ||
+               number_flag("--thin-min-thickness-m", o.thin_min_thickness_m) ||
                number_flag("--safety-margin-m", o.safety.margin_m) ||
                number_flag("--safety-reaction-s", o.safety.reaction_s) ||
                number_flag("--safety-accel-m-s2", o.safety.accel_m_s2)) {
@@ -339,7 +350,7 @@ int cmd_eval(const std::vector<std::string>& args) {
         for (const msg::CloudPoint& p : cloud.points()) {
           if (p.kind() == msg::POINT_RETURN) points.push_back({p.x_m(), p.y_m(), p.z_m()});  // not free-space rays
         }
-        detector->add_points(points);
+        detector->add_points(points, cloud.timestamp_sample());
       } else {
         eval::LimitSample l;
         l.t_ns = vl.timestamp_sample();
@@ -442,6 +453,14 @@ int cmd_eval(const std::vector<std::string>& args) {
     const bool ok = clouds > 0 && detector.has_value();
     add("thin_obstacles_detected", ok ? count(detector->detected()) : std::nullopt, why, true);
     add("thin_obstacles_total", ok ? count(detector->total()) : std::nullopt, why, true);
+    const std::optional<eval::StoppingResult> st =
+        ok ? std::optional(detector->mapped_before_stopping(truth.pose, o.safety, o.thin_min_thickness_m)) : std::nullopt;
+    add("thin_obstacles_reached", st ? count(st->reached) : std::nullopt, why, true);
+    add("thin_obstacles_mapped_in_time", st ? count(st->mapped_in_time) : std::nullopt, why, true);
+    add("thin_obstacle_min_lead_s", st ? st->min_lead_s : std::nullopt,
+        ok ? "no thin obstacle reached and detected before" : why);
+    add("thin_obstacle_min_detect_distance_m", st ? st->min_detect_distance_m : std::nullopt,
+        ok ? "no thin obstacle detected" : why);
   }
   {
     const std::string why = limits.empty()     ? "no rt/safety/velocity_limits"

@@ -294,11 +294,59 @@ TEST(EvalThinObstacles, CountsPassedThinObstaclesAndThoseWithAPointNearTheSurfac
   ThinObstacleDetector d(obstacles, gt, 30.0, 0.15);
   EXPECT_EQ(d.total(), 2u);
   const std::vector<Vec3> points{{50, 7, 4.1}, {80, -4, 4.4}, {20, 3.6, 5}};
-  d.add_points(points);
+  d.add_points(points, 10 * kNsPerS);
   EXPECT_EQ(d.detected(), 1u);
   // A point 0.1 m off the second branch's surface detects it too.
-  d.add_points(std::vector<Vec3>{{80, -4, 4.2}});
+  d.add_points(std::vector<Vec3>{{80, -4, 4.2}}, 11 * kNsPerS);
   EXPECT_EQ(d.detected(), 2u);
+}
+
+// Flying +x at 2 m/s: with eq. 6's defaults (L_C 0.5 m, t_a 0.1 s, a 5 m/s^2)
+// the vehicle can stop short of an obstacle ahead while D > 0.5 + 0.2 + 0.8 =
+// 1.5 m. Branch A (surface at x = 39.95) is reached at the first gt sample
+// with x > 38.45, t = 19.3 s; branch B (x = 59.95) at t = 29.3 s.
+TEST(EvalThinObstacles, MappedBeforeTheVehicleIsWithinStoppingDistance) {
+  constexpr double kSpeed = 2.0;
+  constexpr std::uint64_t kSampleNs = kNsPerS / 10;
+  std::vector<PoseSample> gt;
+  for (std::uint64_t k = 0; k <= 500; ++k) {
+    const double t = static_cast<double>(k) / 10.0;
+    gt.push_back({k * kSampleNs, {kSpeed * t, 0.0, 3.0}, kHeadingEast, {kSpeed, 0.0, 0.0}});
+  }
+  const std::vector<Obstacle> obstacles{
+      {ObstacleKind::kBranch, {40, -2, 3}, {40, 2, 3}, 0.05},  // A: across the path, seen at 10 s
+      {ObstacleKind::kBranch, {60, -2, 3}, {60, 2, 3}, 0.05},  // B: across the path, seen at 29.5 s: late
+      {ObstacleKind::kVine, {50, 5, 0}, {50, 5, 8}, 0.05},     // beside the path at 5 m: never reached
+      {ObstacleKind::kVine, {80, -2, 3}, {80, 2, 3}, 0.01},    // 2 cm thick: below the 5 cm the check covers
+  };
+  ThinObstacleDetector d(obstacles, gt, 30.0, 0.15);
+  ASSERT_EQ(d.total(), 4u);
+  d.add_points(std::vector<Vec3>{{39.7, 0, 3}}, 5 * kNsPerS);        // 0.25 m off A: no detection
+  d.add_points(std::vector<Vec3>{{39.95, 0.5, 3}}, 10 * kNsPerS);    // on A's surface
+  d.add_points(std::vector<Vec3>{{39.95, -0.5, 3}}, 15 * kNsPerS);   // later: the first one counts
+  d.add_points(std::vector<Vec3>{{59.9, 0, 3}}, 29 * kNsPerS + 5 * kSampleNs);
+  d.add_points(std::vector<Vec3>{{50, 4.96, 4}}, 20 * kNsPerS);
+  const SafetyParams p;
+  const StoppingResult r = d.mapped_before_stopping(gt, p, 0.05);
+  EXPECT_EQ(r.reached, 2u);
+  EXPECT_EQ(r.mapped_in_time, 1u);
+  ASSERT_TRUE(r.min_lead_s.has_value());
+  EXPECT_NEAR(*r.min_lead_s, 19.3 - 10.0, 1e-9);
+  // First detections: A at 10 s (x = 20: 19.95 m), B at 29.5 s (x = 59:
+  // 0.95 m), the side vine at 20 s (x = 40: 10 m ahead, 4.95 m aside).
+  ASSERT_TRUE(r.min_detect_distance_m.has_value());
+  EXPECT_NEAR(*r.min_detect_distance_m, 0.95, 1e-9);
+  // Counting thinner obstacles too adds the 2 cm vine, reached and never seen.
+  const StoppingResult all = d.mapped_before_stopping(gt, p, 0.0);
+  EXPECT_EQ(all.reached, 3u);
+  EXPECT_EQ(all.mapped_in_time, 1u);
+  // A gentler brake (a = 1 m/s^2: stop within 0.5 + 0.2 + 4 = 4.7 m) reaches
+  // A at the first x > 35.25, t = 17.7 s.
+  SafetyParams soft;
+  soft.accel_m_s2 = 1.0;
+  const StoppingResult s = d.mapped_before_stopping(gt, soft, 0.05);
+  ASSERT_TRUE(s.min_lead_s.has_value());
+  EXPECT_NEAR(*s.min_lead_s, 17.7 - 10.0, 1e-9);
 }
 
 LimitSample uniform_limits(float speed) {
