@@ -872,6 +872,9 @@ struct SectorSearch {
   double range;
   double band_tan;
   std::array<float, kSectorCount>* best;
+  // Where each sector's best came from, for the next query's seeds (null:
+  // not recorded).
+  std::array<SectorSeed, kSectorCount>* seeds = nullptr;
 
   static int sector_of(double az) {
     int s = static_cast<int>(std::floor(az / kSectorRad));
@@ -916,11 +919,16 @@ struct SectorSearch {
     sector_span(lo, hi, first, count);
     return true;
   }
-  // Sectors [first, first + count) have an occupied voxel at dist.
-  void mark(int first, int count, double dist) {
+  // Sectors [first, first + count) have an occupied voxel at dist: the
+  // tree's leaf at (k0, span) when recording seeds.
+  void mark(int first, int count, double dist, const std::array<unsigned, 3>& k0 = {}, unsigned span = 0) {
+    const auto d = static_cast<float>(dist);
     for (int k = 0; k < count; ++k) {
-      float& b = (*best)[(first + k) % kSectorCount];
-      b = std::min(b, static_cast<float>(dist));
+      const auto s = static_cast<std::size_t>((first + k) % static_cast<int>(kSectorCount));
+      float& b = (*best)[s];
+      if (!(d < b)) continue;
+      b = d;
+      if (seeds != nullptr) (*seeds)[s] = {k0, span};
     }
   }
   // An occupied voxel [lo, hi) at distance dist from the origin.
@@ -928,6 +936,27 @@ struct SectorSearch {
     int first = 0;
     int count = 0;
     if (dist < range && sectors_of(lo, hi, first, count)) mark(first, count, dist);
+  }
+  // The leaf at (k0, span) marked as visit() marks it, with the same
+  // arithmetic (its box for the distance built from its parent's corner, as
+  // the parent's child loop builds it; its sectors from its own corner), so
+  // that a seed gives the very floats the search would.
+  void seed(const std::array<unsigned, 3>& k0, unsigned span) {
+    const unsigned parent_span = 2 * span;
+    Eigen::Vector3d plo, clo, lo;
+    for (int i = 0; i < 3; ++i) {
+      const unsigned kp = k0[static_cast<std::size_t>(i)] & ~(parent_span - 1);
+      plo(i) = (static_cast<double>(kp) - kKeyCentre) * res;
+      clo(i) = plo(i) + (k0[static_cast<std::size_t>(i)] != kp ? span * res : 0.0);
+      lo(i) = (static_cast<double>(k0[static_cast<std::size_t>(i)]) - kKeyCentre) * res;
+    }
+    const Eigen::Vector3d chi = clo + Eigen::Vector3d::Constant(span * res);
+    const double dist = (o - o.cwiseMax(clo).cwiseMin(chi)).norm();
+    if (dist >= range) return;
+    const Eigen::Vector3d hi = lo + Eigen::Vector3d::Constant(span * res);
+    int first = 0;
+    int count = 0;
+    if (sectors_of(lo, hi, first, count)) mark(first, count, dist, k0, span);
   }
   void visit(const octomap::OcTreeNode* node, const std::array<unsigned, 3>& k0, unsigned span, double dist) {
     if (node->getLogOdds() <= tree->getOccupancyThresLog()) return;  // no occupied leaf below
@@ -941,7 +970,7 @@ struct SectorSearch {
     for (int k = 0; k < count; ++k) worst = std::max(worst, (*best)[(first + k) % kSectorCount]);
     if (dist >= worst) return;
     if (!tree->nodeHasChildren(node)) {
-      mark(first, count, dist);
+      mark(first, count, dist, k0, span);
       return;
     }
     const unsigned half = span / 2;
@@ -966,6 +995,22 @@ struct SectorSearch {
     }
   }
 };
+
+// The leaf of the tree at (k0, span), if it is one now (not split, merged or
+// deleted since) and occupied; else null.
+const octomap::OcTreeNode* occupied_leaf_at(const detail::MapTree& tree, const std::array<unsigned, 3>& k0, unsigned span) {
+  const octomap::OcTreeNode* n = tree.getRoot();
+  if (n == nullptr || span == 0 || span >= (1u << kTreeDepth) || !std::has_single_bit(span)) return nullptr;
+  const auto depth = static_cast<unsigned>(kTreeDepth - std::countr_zero(span));
+  const octomap::OcTreeKey key(static_cast<octomap::key_type>(k0[0]), static_cast<octomap::key_type>(k0[1]),
+                               static_cast<octomap::key_type>(k0[2]));
+  for (unsigned d = 0; d < depth && n != nullptr; ++d) {
+    octomap::OcTreeNode* found = nullptr;
+    n = detail::MapTree::child_on_path(const_cast<octomap::OcTreeNode*>(n), key, d, found);
+  }
+  if (n == nullptr || tree.nodeHasChildren(n) || n->getLogOdds() <= tree.getOccupancyThresLog()) return nullptr;
+  return n;
+}
 }  // namespace
 
 void LocalMap::sector_distances(const Eigen::Vector3d& origin_m, double max_range_m, SectorDistances& out) const {
@@ -980,9 +1025,21 @@ void LocalMap::sector_distances(const Eigen::Vector3d& origin_m, double max_rang
   const Eigen::Vector3d lo_w = window_min() - anchor_;
   const Eigen::Vector3d hi_w = window_max() - anchor_;
 
-  // Occupied: every occupied leaf overlapping a sector's volume, once.
+  // Occupied: every occupied leaf overlapping a sector's volume, once. The
+  // leaves that were nearest in the last query, where still occupied leaves,
+  // go first: the vehicle has moved a few cm, so they are near-best bounds
+  // and the branch-and-bound prunes most of the tree at once. The result is
+  // the same (a seed is one of the leaves the search takes the minimum over).
   if (const octomap::OcTreeNode* root = tree_->getRoot()) {
     SectorSearch search{tree_.get(), o, config_.resolution_m, max_range_m, std::tan(kSectorElevationRad), &out.occupied_m};
+    search.seeds = &sector_seeds_;
+    last_seeds_applied_ = 0;
+    for (std::size_t s = 0; s < kSectorCount; ++s) {
+      const SectorSeed seed = sector_seeds_[s];
+      if (seed.span == 0 || occupied_leaf_at(*tree_, seed.k0, seed.span) == nullptr) continue;
+      search.seed(seed.k0, seed.span);
+      ++last_seeds_applied_;
+    }
     search.visit(root, {0, 0, 0}, 1u << kTreeDepth, 0.0);
   }
 

@@ -176,6 +176,13 @@ struct VerticalDistances {
   float down_unknown_m = 0;
 };
 
+// A leaf of the tree (its first key and its side in keys, a power of two;
+// span 0: none): the nearest occupied one a sector had in the last query.
+struct SectorSeed {
+  std::array<unsigned, 3> k0{};
+  unsigned span = 0;
+};
+
 namespace detail {
 class MapTree;
 // Open-addressing set of packed octree keys, cleared in O(1) by a generation stamp.
@@ -368,7 +375,12 @@ class LocalMap {
   const detail::CoarseFreeGrid& coarse() const { return coarse_; }
   // See SectorDistances. Occupied: one branch-and-bound pass over the occupied
   // branches of the tree; unknown: 3 x 3 rays marched over the coarse map.
+  // The occupied pass starts from the leaves that were nearest per sector in
+  // the last call (see sector_seeds_), which changes its cost, not its answer.
   void sector_distances(const Eigen::Vector3d& origin_m, double max_range_m, SectorDistances& out) const;
+  void forget_sector_seeds() const { sector_seeds_.fill(SectorSeed{}); }
+  // Seeds the last call found still valid (tests).
+  std::size_t last_sector_seeds_applied() const { return last_seeds_applied_; }
   static constexpr std::array<double, 3> kUnknownRayElevationsRad = {-kSectorElevationRad, 0.0, kSectorElevationRad};
   // See VerticalDistances (same cost class as sector_distances: one pruned
   // descent and 2 x 17 rays).
@@ -441,6 +453,11 @@ class LocalMap {
   std::vector<octomap::OcTreeKey> level_b_;
   bool evict_pending_ = false;
   std::size_t last_evicted_ = 0;
+  // Per sector, the leaf nearest in the last sector_distances(): its next
+  // call's first bounds. A query's cache, hence mutable (the map is used from
+  // its module's thread only).
+  mutable std::array<SectorSeed, kSectorCount> sector_seeds_{};
+  mutable std::size_t last_seeds_applied_ = 0;
 };
 
 }  // namespace rivermap::velocity_limits

@@ -90,7 +90,11 @@
 //          player's. bench_velocity_limits: to_limits p50 1.55 / p99 2.36 ms,
 //          whole step p50 5.634 / p99 10.767 ms. These predate the
 //          path-resuming leaf updates (local_map.hpp "Cost": 0.9147 of the
-//          CPU of that replay after them).
+//          CPU of that replay after them). The occupied pass of the sector
+//          distances, seeded with the last query's nearest leaves
+//          (2026-12-25), took 0.7727 of its unseeded CPU over the same replay
+//          (0.5892 against 0.7626 ms per query, both run on every query in a
+//          scratch build, results identical).
 #pragma once
 
 #include <array>

@@ -341,6 +341,42 @@ TEST(LocalMap, PointOrderDoesNotChangeTheTree) {
   expect_pool_matches_tree(shuffled);
 }
 
+// sector_distances() starts from the last call's nearest leaves. That must
+// not change a single distance: two maps built alike, one queried with its
+// seeds and one with them forgotten before every query, agree exactly, over
+// a flight whose window moves and evicts (seeds whose leaf was evicted,
+// merged or split are dropped), and with a jump that leaves most of them
+// behind. The seeds must also be used, or the test proves nothing.
+TEST(LocalMap, SectorSeedsDoNotChangeTheDistances) {
+  LocalMap seeded(small_config());
+  LocalMap fresh(small_config());
+  test::World world;
+  std::vector<MapPoint> scan;
+  std::size_t applied = 0, queries = 0;
+  SectorDistances a, b;
+  for (int i = 0; i < 160; ++i) {
+    const Vector3d o = i < 100 ? Vector3d(0.1 * i, 0.02 * i, 0) : Vector3d(15.0 + 0.1 * i, -3.0, 0.5);
+    test::make_scan(world, o, i * M_PI / 40, scan);
+    for (LocalMap* m : {&seeded, &fresh}) {
+      m->recentre(o);
+      (void)m->insert_scan(o, scan);
+    }
+    // Queried from a little ahead, as the limits are between scans.
+    const Vector3d q = o + Vector3d(0.05, 0.01, 0.0);
+    seeded.sector_distances(q, 30.0, a);
+    fresh.forget_sector_seeds();
+    fresh.sector_distances(q, 30.0, b);
+    EXPECT_EQ(fresh.last_sector_seeds_applied(), 0u);
+    applied += seeded.last_sector_seeds_applied();
+    ++queries;
+    for (std::size_t s = 0; s < kSectorCount; ++s) {
+      ASSERT_EQ(a.occupied_m[s], b.occupied_m[s]) << "scan " << i << " sector " << s;
+      ASSERT_EQ(a.unknown_m[s], b.unknown_m[s]) << "scan " << i << " sector " << s;
+    }
+  }
+  EXPECT_GT(applied, 10 * queries) << "seeds per query: " << static_cast<double>(applied) / static_cast<double>(queries);
+}
+
 TEST(LocalMap, BudgetShrinksTheWindowBeforeThePoolRunsOut) {
   LocalMapConfig c = small_config();
   c.budget_bytes = 1u << 20;  // ~24 k nodes
