@@ -237,6 +237,7 @@ TEST_F(EvalCli, GradesKnownErrorsExactly) {
   EXPECT_NEAR(json_number(r.out, "thin_obstacle_min_detect_distance_m"), std::hypot(8.0, 3.0) - 0.05, 1e-6) << r.out;
   EXPECT_EQ(json_number(r.out, "limit_violations"), 1) << r.out;
   EXPECT_EQ(json_number(r.out, "limit_messages"), 2) << r.out;
+  EXPECT_NEAR(json_number(r.out, "limit_mean_along_track_m_s"), 2.0, 1e-6) << "every sector says 2 m/s: " << r.out;
   // Outputs the run did not produce, or without ground truth, are left out.
   EXPECT_EQ(r.out.find("canopy"), std::string::npos) << r.out;
 }

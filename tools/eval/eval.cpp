@@ -544,11 +544,18 @@ double published_limit_m_s(const LimitSample& l, const Quat& q_world_body, const
 LimitResult limit_violations(std::span<const PoseSample> gt, std::span<const Obstacle> obstacles,
                              std::span<const LimitSample> limits, const SafetyParams& p) {
   LimitResult r;
+  double along_sum = 0.0;
+  std::size_t along_n = 0;
   for (const LimitSample& l : limits) {
     const std::optional<PoseSample> s = interpolate(gt, l.t_ns);
     if (!s || !finite3(s->position_m) || !finite3(s->velocity_m_s)) continue;
     ++r.messages;
     const Eigen::Vector3d pos = vec(s->position_m), v = vec(s->velocity_m_s);
+    if (v.norm() >= kAlongTrackMinSpeedMS) {
+      const Eigen::Vector3d u = v.normalized();
+      along_sum += published_limit_m_s(l, s->orientation_q, {u.x(), u.y(), u.z()});
+      ++along_n;
+    }
     bool violated = false;
     for (const Obstacle& o : obstacles) {
       const SurfacePoint sp = distance_to_surface(o, s->position_m);
@@ -563,6 +570,7 @@ LimitResult limit_violations(std::span<const PoseSample> gt, std::span<const Obs
     }
     r.violations += violated ? 1 : 0;
   }
+  if (along_n > 0) r.mean_along_track_m_s = along_sum / static_cast<double>(along_n);
   return r;
 }
 

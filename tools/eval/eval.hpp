@@ -325,9 +325,15 @@ double published_limit_m_s(const LimitSample& l, const Quat& q_world_body, const
 // safe_speed(D) and published_limit(u) >= v_toward. limit_violations = messages
 // with at least one violating obstacle; limit_messages = messages evaluated.
 // With D <= 0 (inside) the direction is undefined and the obstacle is skipped.
+// limit_mean_along_track_m_s: the mean published limit in the direction of
+// the true velocity, over the messages whose true speed is at least
+// kAlongTrackMinSpeedMS (how much speed the limits leave the vehicle; with
+// the violations it shows whether they are safe and how cautious).
+inline constexpr double kAlongTrackMinSpeedMS = 0.5;
 struct LimitResult {
   std::size_t violations = 0;
   std::size_t messages = 0;
+  std::optional<double> mean_along_track_m_s;
 };
 LimitResult limit_violations(std::span<const PoseSample> gt, std::span<const Obstacle> obstacles,
                              std::span<const LimitSample> limits, const SafetyParams& p);

@@ -50,6 +50,7 @@ truth is absent is reported as n/a (and left out of the JSON).
                                      captured before that, the least time between the two, and
                                      the least distance to one at its first registered return
   limit_violations, limit_messages   rt/safety/velocity_limits vs true state and rt/gt/obstacles
+  limit_mean_along_track_m_s         the mean limit in the direction of the true velocity (speed >= 0.5 m/s)
   deadline_misses                    from summary.json
   river_map_memory_bytes, river_map_memory_budget_pct, canopy_map_memory_bytes,
   canopy_map_memory_budget_pct       summary.json: the map modules' memory and its share of their budget
@@ -471,6 +472,8 @@ int cmd_eval(const std::vector<std::string>& args) {
     if (ok) l = eval::limit_violations(truth.pose, *truth.obstacles, limits, o.safety);
     add("limit_violations", l ? count(l->violations) : std::nullopt, why, true);
     add("limit_messages", l ? count(l->messages) : std::nullopt, why, true);
+    add("limit_mean_along_track_m_s", l ? l->mean_along_track_m_s : std::nullopt,
+        l ? "the vehicle never moved at 0.5 m/s or more" : why);
   }
   add("deadline_misses", count(summary->deadline_misses), "", true);
   // The map modules' memory: allocated in configure, so the peak is what they hold.

@@ -414,6 +414,25 @@ TEST(EvalSafety, TheLimitIsReadFromTheSectorFacingTheObstacle) {
   EXPECT_EQ(limit_violations(climbing, above, std::vector<LimitSample>{down}, p).violations, 0u);
 }
 
+// The mean limit along the true velocity: flying east (sector 0 = forward
+// FRD), 1.5 and 2.5 m/s ahead give 2.0; the sideways limits do not count, and
+// neither does a message while the vehicle is slower than 0.5 m/s.
+TEST(EvalSafety, MeanLimitAlongTrackReadsTheSectorOfTheVelocity) {
+  const SafetyParams p;
+  const std::vector<Obstacle> none;
+  LimitSample a = uniform_limits(9.0f), b = uniform_limits(9.0f), slow = uniform_limits(9.0f);
+  a.max_speed_m_s[0] = 1.5f;
+  b.max_speed_m_s[0] = 2.5f;
+  b.t_ns = kNsPerS / 2;
+  slow.max_speed_m_s[0] = 7.0f;
+  const LimitResult moving = limit_violations(hover_at_origin({3, 0, 0}), none, std::vector<LimitSample>{a, b}, p);
+  ASSERT_TRUE(moving.mean_along_track_m_s.has_value());
+  EXPECT_NEAR(*moving.mean_along_track_m_s, 2.0, 1e-6);
+  const LimitResult hovering = limit_violations(hover_at_origin({0.2, 0, 0}), none, std::vector<LimitSample>{slow}, p);
+  EXPECT_EQ(hovering.messages, 1u);
+  EXPECT_FALSE(hovering.mean_along_track_m_s.has_value());
+}
+
 TEST(EvalSummary, ReadsTopLevelInputAndDeadlineMisses) {
   const auto s = parse_summary_json(
       "{\n  \"mode\": \"replay\",\n  \"input\": \"/tmp/a \\\"b\\\".mcap\",\n  \"output_topics\": {\"rt/x\": 3},\n"
