@@ -668,34 +668,87 @@ void LocalMap::insert_chunk(const octomap::point3d& o, std::span<const MapPoint>
     if (const int near = near_.bit_of(key); near >= 0 ? !near_.test_and_set(near) : endpoint_set_.insert(pack(key))) endpoints_.push_back(key);
   }
 
-  const std::size_t stride = static_cast<std::size_t>(std::max(1, config_.free_ray_stride));
-  for (std::size_t i = 0; i < points.size(); i += stride) {
-    const octomap::point3d d = map_point(points[i]) - o;
-    const double len = d.norm();
-    if (len < config_.resolution_m) continue;
-    double t = std::min(len, config_.free_range_m) / len;
+  // The free part of each ray (see LocalMapConfig::thin_free_rays): rays in
+  // order, every second one (B) cast only where its two neighbours (A, cast
+  // whole) stop short of it, when both lie within thin_max_angle_rad of it.
+  struct Ray {
+    octomap::point3d d;   // origin -> point, map frame
+    Eigen::Vector3d de;   // unit
+    double len = 0;
+    double free_len = 0;
+    double coarse_len = 0;
+    double near_len = 0;
+    bool surface = false;
+  };
+  const auto make_ray = [&](const MapPoint& mp, Ray& r) {
+    r.d = map_point(mp) - o;
+    r.len = r.d.norm();
+    if (r.len < config_.resolution_m) return false;
+    double t = std::min(r.len, config_.free_range_m) / r.len;
     // Clip to the window box (slab test from an origin inside it).
     for (int a = 0; a < 3; ++a) {
-      if (d(a) > 0) t = std::min(t, (hi_w(a) - kClipEpsilonM - o(a)) / d(a));
-      if (d(a) < 0) t = std::min(t, (lo_w(a) + kClipEpsilonM - o(a)) / d(a));
+      if (r.d(a) > 0) t = std::min(t, (hi_w(a) - kClipEpsilonM - o(a)) / r.d(a));
+      if (r.d(a) < 0) t = std::min(t, (lo_w(a) + kClipEpsilonM - o(a)) / r.d(a));
     }
-    if (t <= 0) continue;
-    const double free_len = t * len;
+    if (t <= 0) return false;
+    r.free_len = t * r.len;
     // A surface (return or water) at the end of the free part: stop the coarse
     // ray short of it and carve its last metres in the fine tree.
-    const bool surface = points[i].kind != PointKind::kNoReturn && len <= config_.max_range_m && free_len >= len - 1e-6;
-    const Eigen::Vector3d de(d.x() / len, d.y() / len, d.z() / len);
+    r.surface = mp.kind != PointKind::kNoReturn && r.len <= config_.max_range_m && r.free_len >= r.len - 1e-6;
+    r.de = Eigen::Vector3d(r.d.x() / r.len, r.d.y() / r.len, r.d.z() / r.len);
+    r.coarse_len = r.surface ? r.free_len - coarse_margin : r.free_len;
+    r.near_len = std::min(r.free_len, config_.fine_free_range_m);
+    return true;
+  };
+  // Casts ray r's coarse part from coarse_from and its near part from
+  // near_from (0, 0: whole), and its tail.
+  const auto cast = [&](const Ray& r, double coarse_from, double near_from) {
     ++stats.free_rays;
-    const double coarse_len = surface ? free_len - coarse_margin : free_len;
-    if (coarse_len > 0) stats.coarse_cells += coarse_.mark_segment(oe, oe + coarse_len * de);
-    const double near_len = std::min(free_len, config_.fine_free_range_m);
-    const auto at = [&](double s) { return o + d * static_cast<float>(s / len); };
-    if (near_len > 0) add_fine_segment(o, at(near_len), stats);
-    if (surface) {
-      const double tail_start = std::max(near_len, free_len - config_.fine_tail_m);
-      if (tail_start < free_len) add_fine_segment(at(tail_start), at(free_len), stats);
+    if (r.coarse_len > coarse_from) {
+      stats.coarse_cells += coarse_.mark_segment(oe + coarse_from * r.de, oe + r.coarse_len * r.de);
+    }
+    const auto at = [&](double s) { return o + r.d * static_cast<float>(s / r.len); };
+    if (r.near_len > near_from) add_fine_segment(near_from > 0 ? at(near_from) : o, at(r.near_len), stats);
+    if (r.surface) {
+      const double tail_start = std::max(r.near_len, r.free_len - config_.fine_tail_m);
+      if (tail_start < r.free_len) add_fine_segment(at(tail_start), at(r.free_len), stats);
+    }
+  };
+  const double thin_cos = std::cos(config_.thin_max_angle_rad);
+  const std::size_t stride = static_cast<std::size_t>(std::max(1, config_.free_ray_stride));
+  // A window of three rays: before (A, cast), middle (B, pending), after.
+  std::array<Ray, 3> win{};
+  std::size_t held = 0;  // rays in win: 0, 1 (an A), or 2 (A then B)
+  const auto flush_b = [&](const Ray* after) {
+    // win[1] is a B: cast where neither win[0] nor `after` (an A, cast
+    // next) reaches, if both are its angular neighbours; else whole.
+    const Ray& b = win[1];
+    const bool covered = config_.thin_free_rays && after != nullptr && win[0].de.dot(b.de) >= thin_cos &&
+                         after->de.dot(b.de) >= thin_cos;
+    if (covered) {
+      cast(b, std::min(win[0].coarse_len, after->coarse_len), std::min(win[0].near_len, after->near_len));
+    } else {
+      cast(b, 0, 0);
+    }
+  };
+  for (std::size_t i = 0; i < points.size(); i += stride) {
+    Ray r;
+    if (!make_ray(points[i], r)) continue;
+    if (held == 0) {  // the first ray: an A
+      cast(r, 0, 0);
+      win[0] = r;
+      held = 1;
+    } else if (held == 1) {  // wait for the ray after it
+      win[1] = r;
+      held = 2;
+    } else {  // r is the next A
+      cast(r, 0, 0);
+      flush_b(&r);
+      win[0] = r;
+      held = 1;
     }
   }
+  if (held == 2) flush_b(nullptr);
 
   // Endpoints, then free cells, while the pool has room for a worst-case update.
   // An update that cannot change the leaf (already clamped in its direction,

@@ -62,7 +62,12 @@
 //          of the smoke mission with graph [sensor_watchdog,
 //          laser_registration, velocity_limits] took 0.9147 of the CPU time
 //          before them (farm-bench, 4 pairs, min 0.8696, max 0.9693; outputs
-//          bit-identical).
+//          bit-identical). The ray thinning (thin_free_rays, 2026-12-25)
+//          halves the coarse cells marked and keeps 99.67 % of the fine and
+//          99.82 % of the coarse free space (test ThinnedRaysKeepASubsetOf-
+//          TheFreeSpace); recentre + insert_scan on the smoke replay, mean
+//          CPU per scan, two runs: 2.876 / 2.469 ms thinned against 3.742 /
+//          3.265 ms not; BM_InsertScan/30/1 1.61-1.79 ms against 2.46-2.91.
 #pragma once
 
 #include <Eigen/Core>
@@ -108,6 +113,15 @@ struct LocalMapConfig {
   double fine_tail_m = 0.8;         // and the last metres before each return / water point
   double coarse_resolution_m = 0.4; // coarse free map cell (4 fine voxels; must be res * 2^k)
   int free_ray_stride = 1;          // cast the free ray of every n-th point only
+  // Every second ray's free part is cast only beyond where its two
+  // neighbours' stop, when both are within thin_max_angle_rad of it: at the
+  // laser's 0.25 deg step they pass within 0.25 deg x 30 m = 0.13 m of it,
+  // under half a coarse cell and, within fine_free_range_m, under 0.02 m.
+  // The cells only it would have marked (a corner its neighbours miss) stay
+  // unknown: cautious. Its tail (fine_tail_m before a surface) is cast whole.
+  // The points must come in beam order, as registration emits them.
+  bool thin_free_rays = true;
+  double thin_max_angle_rad = 0.3 * M_PI / 180.0;  // the UTM-30LX's step, 0.25 deg, and some deskew
   std::size_t max_points_per_insert = 43240;      // one sweep
   std::size_t max_free_voxels_per_insert = 65536;  // dedup'd free cells per insert
   std::size_t budget_bytes = 64u << 20;

@@ -2,6 +2,8 @@
 
 #include <gtest/gtest.h>
 
+#include <cstdio>
+
 #include <algorithm>
 #include <cmath>
 #include <random>
@@ -309,10 +311,13 @@ TEST(LocalMap, SteadyStateInsertAndQueriesDoNotTouchTheHeap) {
 // leaf updates resume each descent from the previous key's path: in scan
 // order neighbours share all but the last levels, shuffled they share few,
 // so the two orders take every resume depth and must still agree, leaf for
-// leaf, node for node, while the window moves and evicts.
+// leaf, node for node, while the window moves and evicts. (Without the ray
+// thinning, which reads the points' order as the beams'.)
 TEST(LocalMap, PointOrderDoesNotChangeTheTree) {
-  LocalMap in_order(small_config());
-  LocalMap shuffled(small_config());
+  LocalMapConfig c = small_config();
+  c.thin_free_rays = false;
+  LocalMap in_order(c);
+  LocalMap shuffled(c);
   test::World world;
   std::vector<MapPoint> scan;
   std::mt19937 rng(7);
@@ -375,6 +380,65 @@ TEST(LocalMap, SectorSeedsDoNotChangeTheDistances) {
     }
   }
   EXPECT_GT(applied, 10 * queries) << "seeds per query: " << static_cast<double>(applied) / static_cast<double>(queries);
+}
+
+// The ray thinning casts only parts of rays a full insert casts, and every
+// hit is the same, so a cell it leaves free or occupied is free or occupied
+// without it (leaf for leaf: the thinned map is a subset, occupied cells
+// identical). It must keep nearly all of the free space of the unthinned map
+// of the same flight, and save work.
+TEST(LocalMap, ThinnedRaysKeepASubsetOfTheFreeSpace) {
+  LocalMapConfig full_c = small_config();
+  full_c.thin_free_rays = false;
+  LocalMap thin(small_config());
+  LocalMap full(full_c);
+  test::World world;
+  std::vector<MapPoint> scan;
+  std::size_t thin_coarse = 0, full_coarse = 0;
+  for (int i = 0; i < 80; ++i) {
+    const Vector3d o(0.075 * i, 0.0, 0.0);
+    test::make_scan(world, o, i * M_PI / 40, scan);
+    for (LocalMap* m : {&thin, &full}) m->recentre(o);
+    thin_coarse += thin.insert_scan(o, scan).coarse_cells;
+    full_coarse += full.insert_scan(o, scan).coarse_cells;
+  }
+  std::size_t thin_free = 0, full_free = 0, occupied = 0;
+  const octomap::OcTree& t = thin.tree();
+  const octomap::OcTree& f = full.tree();
+  for (auto it = f.begin_leafs(), end = f.end_leafs(); it != end; ++it) {
+    const bool occ = f.isNodeOccupied(*it);
+    const auto cells = std::size_t{1} << (3 * (16 - it.getDepth()));
+    (occ ? occupied : full_free) += occ ? 1 : cells;
+    const octomap::OcTreeNode* n = t.search(it.getKey(), it.getDepth());
+    if (occ) {
+      ASSERT_NE(n, nullptr) << it.getCoordinate();
+      EXPECT_TRUE(t.isNodeOccupied(n)) << it.getCoordinate();
+    }
+  }
+  for (auto it = t.begin_leafs(), end = t.end_leafs(); it != end; ++it) {
+    const octomap::OcTreeNode* n = f.search(it.getKey(), it.getDepth());
+    ASSERT_NE(n, nullptr) << "known only with thinning: " << it.getCoordinate();
+    EXPECT_EQ(t.isNodeOccupied(*it), f.isNodeOccupied(n)) << it.getCoordinate();
+    if (!t.isNodeOccupied(*it)) thin_free += std::size_t{1} << (3 * (16 - it.getDepth()));
+  }
+  // Every coarse cell free with thinning is free without it.
+  const Vector3d lo = full.window_min(), hi = full.window_max();
+  std::size_t thin_cf = 0, full_cf = 0;
+  for (double x = lo.x() + 0.2; x < hi.x(); x += 0.4)
+    for (double y = lo.y() + 0.2; y < hi.y(); y += 0.4)
+      for (double z = lo.z() + 0.2; z < hi.z(); z += 0.4) {
+        const bool a = thin.coarse_free({x, y, z}), b = full.coarse_free({x, y, z});
+        ASSERT_TRUE(!a || b) << x << " " << y << " " << z;
+        thin_cf += a ? 1 : 0;
+        full_cf += b ? 1 : 0;
+      }
+  EXPECT_GT(occupied, 1000u);
+  std::printf("fine free voxels %zu of %zu (%.4f); coarse free cells %zu of %zu (%.4f); coarse cells marked %zu of %zu\n",
+              thin_free, full_free, static_cast<double>(thin_free) / static_cast<double>(full_free), thin_cf, full_cf,
+              static_cast<double>(thin_cf) / static_cast<double>(full_cf), thin_coarse, full_coarse);
+  EXPECT_GT(static_cast<double>(thin_free), 0.99 * static_cast<double>(full_free));  // 0.9967 measured
+  EXPECT_GT(static_cast<double>(thin_cf), 0.99 * static_cast<double>(full_cf));  // 0.9982 measured
+  EXPECT_LT(static_cast<double>(thin_coarse), 0.6 * static_cast<double>(full_coarse));  // it saves work: 0.5128 measured
 }
 
 TEST(LocalMap, BudgetShrinksTheWindowBeforeThePoolRunsOut) {
