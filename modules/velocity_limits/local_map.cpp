@@ -239,31 +239,42 @@ class MapTree final : public octomap::OcTree {
   // forget_path() before a pass whenever anything may have deleted a node
   // since the last one (pruning, eviction); creating nodes keeps it valid.
   octomap::OcTreeNode* find_on_path(const octomap::OcTreeKey& key, unsigned depth = kTreeDepth) {
+    return find_on_path(own_, key, depth);
+  }
+  // The same with a caller's path: read-only queries (the unknown-space
+  // marches sample along rays) keep one of their own.
+  struct Path {
+    // path[d] is the node at depth d on last_key's path for d <= depth (-1: no path).
+    std::array<octomap::OcTreeNode*, kTreeDepth + 1> path{};
+    octomap::OcTreeKey last_key;
+    int depth = -1;
+  };
+  octomap::OcTreeNode* find_on_path(Path& p, const octomap::OcTreeKey& key, unsigned depth = kTreeDepth) const {
     if (root == nullptr) {
-      path_depth_ = -1;
+      p.depth = -1;
       return nullptr;
     }
     unsigned d = 0;
-    if (path_depth_ < 0) {
-      path_[0] = root;
+    if (p.depth < 0) {
+      p.path[0] = root;
     } else {
-      const unsigned diff = static_cast<unsigned>((key[0] ^ last_key_[0]) | (key[1] ^ last_key_[1]) | (key[2] ^ last_key_[2]));
+      const unsigned diff = static_cast<unsigned>((key[0] ^ p.last_key[0]) | (key[1] ^ p.last_key[1]) | (key[2] ^ p.last_key[2]));
       const unsigned shared = kTreeDepth - static_cast<unsigned>(std::bit_width(diff));
-      d = std::min({shared, static_cast<unsigned>(path_depth_), depth});
+      d = std::min({shared, static_cast<unsigned>(p.depth), depth});
     }
-    last_key_ = key;
-    octomap::OcTreeNode* n = path_[d];
+    p.last_key = key;
+    octomap::OcTreeNode* n = p.path[d];
     for (; d < depth; ++d) {
-      path_depth_ = static_cast<int>(d);
+      p.depth = static_cast<int>(d);
       octomap::OcTreeNode* found = nullptr;
       n = child_on_path(n, key, d, found);
       if (n == nullptr) return found;
-      path_[d + 1] = n;
+      p.path[d + 1] = n;
     }
-    path_depth_ = static_cast<int>(depth);
+    p.depth = static_cast<int>(depth);
     return n;
   }
-  void forget_path() { path_depth_ = -1; }
+  void forget_path() { own_.depth = -1; }
 
   // updateNode(key, hit, lazy) for the key find_on_path() just looked up,
   // from the deepest node that lookup reached: OctoMap's updateNodeRecurs
@@ -275,13 +286,13 @@ class MapTree final : public octomap::OcTree {
       root = new octomap::OcTreeNode();
       ++tree_size;
       created = true;
-      path_[0] = root;
-      path_depth_ = 0;
-      last_key_ = key;
+      own_.path[0] = root;
+      own_.depth = 0;
+      own_.last_key = key;
     }
-    assert(path_depth_ >= 0 && last_key_ == key);  // find_on_path(key) came just before
-    auto d = static_cast<unsigned>(path_depth_);
-    octomap::OcTreeNode* n = path_[d];
+    assert(own_.depth >= 0 && own_.last_key == key);  // find_on_path(key) came just before
+    auto d = static_cast<unsigned>(own_.depth);
+    octomap::OcTreeNode* n = own_.path[d];
     for (; d < kTreeDepth; ++d) {
       const unsigned pos = octomap::computeChildIdx(key, static_cast<int>(kTreeDepth - 1 - d));
       bool created_child = false;
@@ -295,9 +306,9 @@ class MapTree final : public octomap::OcTree {
       }
       created = created_child;
       n = getNodeChild(n, pos);
-      path_[d + 1] = n;
+      own_.path[d + 1] = n;
     }
-    path_depth_ = static_cast<int>(kTreeDepth);
+    own_.depth = static_cast<int>(kTreeDepth);
     updateNodeLogOdds(n, hit ? prob_hit_log : prob_miss_log);
   }
 
@@ -402,11 +413,7 @@ class MapTree final : public octomap::OcTree {
 
   std::size_t budget_ = 0;
   bool keep_occupied_;
-  // find_on_path(): path_[d] is the node at depth d on last_key_'s path for
-  // d <= path_depth_ (-1: no path).
-  std::array<octomap::OcTreeNode*, kTreeDepth + 1> path_{};
-  octomap::OcTreeKey last_key_;
-  int path_depth_ = -1;
+  Path own_;  // find_on_path() and update_leaf_on_path()'s
   octomap::point3d lo_;
   octomap::point3d hi_;
   std::size_t removed_ = 0;
@@ -898,13 +905,18 @@ double march_unknown(const detail::MapTree& tree, const detail::CoarseFreeGrid& 
                      const Eigen::Vector3d& o, const Eigen::Vector3d& d, double t_stop_m, double unknown_end_m) {
   const double cell = coarse.cell_m();
   detail::CoarseFreeGrid::Walk walk(coarse, o / cell, d, cell, kParallelComponent);
+  detail::MapTree::Path path;  // the samples along the ray share all but their last levels
   double t_in = 0;
   while (t_in < t_stop_m) {
     const double t_out = std::min(walk.t_exit(), t_stop_m);
     if (!walk.free()) {
       for (double t = t_in + 0.5 * std::min(res, t_out - t_in); t < t_out; t += res) {
         const Eigen::Vector3d p = o + t * d;
-        const octomap::OcTreeNode* node = tree.find(octomap::point3d(static_cast<float>(p.x()), static_cast<float>(p.y()), static_cast<float>(p.z())));
+        octomap::OcTreeKey key;
+        const octomap::OcTreeNode* node =
+            tree.coordToKeyChecked(octomap::point3d(static_cast<float>(p.x()), static_cast<float>(p.y()), static_cast<float>(p.z())), key)
+                ? tree.find_on_path(path, key)
+                : nullptr;
         if (node == nullptr) return std::max(0.0, t - 0.5 * res);
         if (tree.isNodeOccupied(node)) return unknown_end_m;  // blocked: beyond does not count
       }
