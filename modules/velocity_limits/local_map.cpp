@@ -1093,8 +1093,10 @@ void LocalMap::sector_distances(const Eigen::Vector3d& origin_m, double max_rang
   // Occupied: every occupied leaf overlapping a sector's volume, once. The
   // leaves that were nearest in the last query, where still occupied leaves,
   // go first: the vehicle has moved a few cm, so they are near-best bounds
-  // and the branch-and-bound prunes most of the tree at once. The result is
-  // the same (a seed is one of the leaves the search takes the minimum over).
+  // and the branch-and-bound prunes more from the start (0.77 of the
+  // unseeded CPU on the smoke replay: sectors with nothing in range still
+  // search their whole band). The result is the same (a seed is one of the
+  // leaves the search takes the minimum over).
   if (const octomap::OcTreeNode* root = tree_->getRoot()) {
     SectorSearch search{tree_.get(), o, config_.resolution_m, max_range_m, std::tan(kSectorElevationRad), &out.occupied_m};
     search.seeds = &sector_seeds_;

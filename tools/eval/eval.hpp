@@ -253,6 +253,14 @@ struct SurfacePoint {
 SurfacePoint distance_to_surface(const Obstacle& o, const Vec3& p);
 bool is_thin(ObstacleKind k);
 
+// Eq. 6's parameters (the vehicle's margin L_C, reaction time and braking).
+struct SafetyParams {
+  double margin_m = 0.5;       // L_C
+  double reaction_s = 0.1;     // t_a
+  double accel_m_s2 = 5.0;     // a
+  double range_m = 30.0;       // obstacles farther than this are ignored
+};
+
 // thin_obstacles_total: branch and vine capsules whose surface the gt
 // trajectory came within range_m of (over every gt sample).
 // thin_obstacles_detected: of those, the ones with at least one registered
@@ -260,14 +268,8 @@ bool is_thin(ObstacleKind k);
 // Points are streamed in with add_points() so that clouds need not be kept;
 // the first such point's capture time is kept per obstacle (the local map
 // inserts a registered return as occupied in the step that receives it).
-struct SafetyParams {
-  double margin_m = 0.5;       // L_C
-  double reaction_s = 0.1;     // t_a
-  double accel_m_s2 = 5.0;     // a
-  double range_m = 30.0;       // obstacles farther than this are ignored
-};
 // Issue 4's "in the map before the vehicle is within stopping distance of
-// it", for the thin obstacles above at least min_thickness_m thick (2 r):
+// it", for those of them at least min_thickness_m thick (2 r):
 // an obstacle is reached at the first gt sample where the vehicle can no
 // longer stop short of it by eq. 6 (the limit_violations rule: D <= L_C, or
 // v_toward > safe_speed(D), D = distance_to_surface, v_toward the velocity
