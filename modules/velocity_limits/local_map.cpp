@@ -723,17 +723,16 @@ void LocalMap::insert_chunk(const octomap::point3d& o, std::span<const MapPoint>
   };
   const double thin_cos = std::cos(config_.thin_max_angle_rad);
   const std::size_t stride = static_cast<std::size_t>(std::max(1, config_.free_ray_stride));
-  // A window of three rays: before (A, cast), middle (B, pending), after.
-  std::array<Ray, 3> win{};
-  std::size_t held = 0;  // rays in win: 0, 1 (an A), or 2 (A then B)
+  // The last A (cast) and the B after it (pending until the next A).
+  Ray a, b;
+  bool have_a = false, have_b = false;
   const auto flush_b = [&](const Ray* after) {
-    // win[1] is a B: cast where neither win[0] nor `after` (an A, cast
-    // next) reaches, if both are its angular neighbours; else whole.
-    const Ray& b = win[1];
-    const bool covered = config_.thin_free_rays && after != nullptr && win[0].de.dot(b.de) >= thin_cos &&
+    // Cast b where neither a nor `after` (the next A) reaches, if both are
+    // its angular neighbours; else whole.
+    const bool covered = config_.thin_free_rays && after != nullptr && a.de.dot(b.de) >= thin_cos &&
                          after->de.dot(b.de) >= thin_cos;
     if (covered) {
-      cast(b, std::min(win[0].coarse_len, after->coarse_len), std::min(win[0].near_len, after->near_len));
+      cast(b, std::min(a.coarse_len, after->coarse_len), std::min(a.near_len, after->near_len));
     } else {
       cast(b, 0, 0);
     }
@@ -741,21 +740,18 @@ void LocalMap::insert_chunk(const octomap::point3d& o, std::span<const MapPoint>
   for (std::size_t i = 0; i < points.size(); i += stride) {
     Ray r;
     if (!make_ray(points[i], r)) continue;
-    if (held == 0) {  // the first ray: an A
-      cast(r, 0, 0);
-      win[0] = r;
-      held = 1;
-    } else if (held == 1) {  // wait for the ray after it
-      win[1] = r;
-      held = 2;
-    } else {  // r is the next A
-      cast(r, 0, 0);
-      flush_b(&r);
-      win[0] = r;
-      held = 1;
+    if (have_a && !have_b) {  // a B: wait for the ray after it
+      b = r;
+      have_b = true;
+      continue;
     }
+    cast(r, 0, 0);  // an A: the first ray, or the one after a B
+    if (have_b) flush_b(&r);
+    a = r;
+    have_a = true;
+    have_b = false;
   }
-  if (held == 2) flush_b(nullptr);
+  if (have_b) flush_b(nullptr);
 
   // Endpoints, then free cells, while the pool has room for a worst-case update.
   // An update that cannot change the leaf (already clamped in its direction,
