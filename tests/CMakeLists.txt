@@ -49,6 +49,12 @@ target_compile_definitions(products_cli_test PRIVATE RIVERMAP_CLI_PATH="${RIVERM
                                                      RIVERMAP_SHARED_RUN_DIR="${CMAKE_BINARY_DIR}/test-data/mission_run")
 add_dependencies(products_cli_test rivermap)
 
+# `rivermap sim --path-obstacles` + the safety graph + `rivermap eval`: issue 4's
+# stopping-distance check on a one-minute flight it generates (about a minute).
+rivermap_test(path_obstacles_cli_test HEAVY SOURCES cli/path_obstacles_cli_test.cpp PROPERTIES TIMEOUT 600)
+target_compile_definitions(path_obstacles_cli_test PRIVATE RIVERMAP_CLI_PATH="${RIVERMAP_CLI}")
+add_dependencies(path_obstacles_cli_test rivermap)
+
 # `rivermap safe-velocity` against the detection-confidence library (no fixture).
 rivermap_test(safe_velocity_cli_test SOURCES cli/safe_velocity_cli_test.cpp DEPS rivermap_detection_confidence)
 target_compile_definitions(safe_velocity_cli_test PRIVATE RIVERMAP_CLI_PATH="${RIVERMAP_CLI}")

@@ -12,7 +12,7 @@ namespace rivermap::cli {
 
 namespace {
 constexpr const char* kSimHelp = R"(usage: rivermap sim --mission {smoke|river2km} [--seed N] [--duration S] [--gps-rate HZ]
-                    [--camera-rate HZ] [--render-threads N] --out FILE.mcap
+                    [--camera-rate HZ] [--render-threads N] [--path-obstacles] --out FILE.mcap
 
 Generates a mission in the procedural river world: every raw sensor topic at
 its rate, as the drivers publish it, and the ground truth on rt/gt/*.
@@ -26,6 +26,9 @@ options:
                   runs at 15 Hz, but rendering every frame takes about 3x as
                   long and 3x the disk; 15 renders the sensor's full rate)
   --render-threads N  threads that render each view, 1 to 64 (default 2)
+  --path-obstacles  add 5-10 cm branches by the flight path, every 80-140 m:
+                  across it 1.0-1.6 m above the vehicle, or from the bank to
+                  0.9-1.4 m beside it (the world is otherwise the same)
 )";
 
 bool parse_number(const std::string& s, double& out) {
@@ -74,6 +77,8 @@ int cmd_sim(const std::vector<std::string>& args) {
                v == static_cast<double>(static_cast<int>(v))) {
       opts.render_threads = static_cast<int>(v);
       ++i;
+    } else if (a == "--path-obstacles") {
+      opts.path_obstacles = true;
     } else if (a == "--out" && has_value) {
       out = args[++i];
     } else {
@@ -101,6 +106,7 @@ int cmd_sim(const std::vector<std::string>& args) {
               static_cast<unsigned long long>(rep.gt_pose));
   std::printf("camera:    %llu stereo pairs at %.2f Hz (the sensor's full rate is %.0f Hz), with river masks\n",
               static_cast<unsigned long long>(rep.camera_frames), rep.camera_rate_hz, sim::kCameraMaxRate_hz);
+  if (opts.path_obstacles) std::printf("path:      %d branches by the flight path\n", rep.path_obstacles);
   std::printf("gps:       %llu fixes, %llu without a fix (canopy, bridge)\n", static_cast<unsigned long long>(rep.gps),
               static_cast<unsigned long long>(rep.gps_denied));
   std::printf("generated: %s in %.1f s (%.2f x real time)\n", out.c_str(), wall, rep.mission_s / wall);

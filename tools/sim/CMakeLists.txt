@@ -1,6 +1,6 @@
 # tools/sim: the river mission simulator (`rivermap sim`).
 find_package(Eigen3 REQUIRED NO_MODULE)
-rivermap_library(rivermap_sim SOURCES world.cpp trajectory.cpp canopy_grid.cpp sim.cpp camera_render.cpp DEPS rivermap_record Eigen3::Eigen)
+rivermap_library(rivermap_sim SOURCES world.cpp trajectory.cpp path_obstacles.cpp canopy_grid.cpp sim.cpp camera_render.cpp DEPS rivermap_record Eigen3::Eigen)
 if(RIVERMAP_BUILD_TESTS)
   # Generation with its render threads: one short mission in sim_threads_test
   # (the tsan preset's), the rest in sim_test.

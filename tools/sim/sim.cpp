@@ -19,6 +19,7 @@
 #include "tools/sim/laser_model.hpp"
 #include "tools/sim/rng.hpp"
 #include "tools/sim/trajectory.hpp"
+#include "tools/sim/path_obstacles.hpp"
 #include "tools/sim/world.hpp"
 
 namespace rivermap::sim {
@@ -255,6 +256,7 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
   const bool river2km = options.mission == Mission::kRiver2km;
   World world(WorldParams{.length_m = river2km ? 1000.0 : 300.0, .seed = options.seed});
   Trajectory traj(world, river2km, options.seed);
+  if (options.path_obstacles) rep.path_obstacles = add_path_obstacles(world, traj, options.seed);
   Rng rng(options.seed * 0x9E3779B97F4A7C15ULL + 3);
 
   const LaserMount nominal = nominal_laser_mount();
@@ -280,7 +282,8 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
                                                     {"seed", std::to_string(options.seed)},
                                                     {"camera_rate_hz", rate},
                                                     {"camera_sensor_rate_hz", "15"},
-                                                    {"camera", camera_note}});
+                                                    {"camera", camera_note},
+                                                    {"path_obstacles", std::to_string(rep.path_obstacles)}});
         !st) {
       return st;
     }

@@ -49,6 +49,7 @@ struct SimOptions {
   double gps_rate_hz = 2.0;
   double camera_rate_hz = 0.0;    // [Hz] 0 = kDefaultCameraRate_hz; <= kCameraMaxRate_hz
   int render_threads = 2;         // rows of each view split over this many threads
+  bool path_obstacles = false;    // add 5-10 cm branches by the flight path (path_obstacles.hpp)
 };
 
 inline constexpr double kCameraMaxRate_hz = 15.0;      // the Bumblebee2's rate
@@ -59,6 +60,7 @@ struct SimReport {
   double path_length_m = 0.0;
   std::uint64_t laser_scans = 0, imu = 0, gps = 0, gps_denied = 0, altimeter = 0, encoder = 0, sync = 0, gt_pose = 0;
   std::uint64_t camera_frames = 0;
+  int path_obstacles = 0;         // branches added by the flight path
   double camera_rate_hz = 0.0;
   std::uint64_t laser_returns = 0, laser_no_returns = 0;
   // [s] generation time per sensor (steady clock of the tool; write included)

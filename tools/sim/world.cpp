@@ -204,6 +204,12 @@ Vec3 World::at_lateral(double x, double lateral_m, double z) const {
 void World::add_capsule(msg::ObstacleKind kind, const Vec3& a, const Vec3& b, double r) {
   prims_.push_back({kind, a, b, r, std::min(a.x(), b.x()) - r, std::max(a.x(), b.x()) + r});
 }
+void World::add_thin_obstacle(msg::ObstacleKind kind, const Vec3& a, const Vec3& b, double radius_m) {
+  const Primitive p{kind, a, b, radius_m, std::min(a.x(), b.x()) - radius_m, std::max(a.x(), b.x()) + radius_m};
+  prims_.insert(std::upper_bound(prims_.begin(), prims_.end(), p,
+                                 [](const Primitive& l, const Primitive& r) { return l.min_x < r.min_x; }),
+                p);
+}
 void World::add_sphere(const Vec3& c, double r) {
   prims_.push_back({msg::OBSTACLE_CANOPY, c, c, r, c.x() - r, c.x() + r});
 }

@@ -6,7 +6,8 @@
 // with a slope to a brush-covered terrain. Trees stand on both banks
 // (capsule trunk, sphere crown); in canopy stretches extra crowns close over
 // the river at 10-25 m. Thin obstacles: horizontal branches (2-5 cm thick)
-// over the water and vertical vines. A steel bridge crosses the river (GPS
+// over the water and vertical vines, all ending 2 m or more from the
+// centerline (path_obstacles.hpp adds thicker ones nearer). A steel bridge crosses the river (GPS
 // is lost near it), and a pier with moored boats stands at one bank.
 #pragma once
 
@@ -67,6 +68,10 @@ class World {
   double bridge_x() const { return bridge_x_; }
   // [m] height of the brush-covered terrain above the water, before the brush bumps.
   double bank_top_m() const { return bank_top_m_; }
+
+  // Adds a branch or vine capsule after construction (path_obstacles.hpp),
+  // keeping primitives() sorted for the ray cast.
+  void add_thin_obstacle(msg::ObstacleKind kind, const Vec3& a, const Vec3& b, double radius_m);
 
  private:
   void add_capsule(msg::ObstacleKind kind, const Vec3& a, const Vec3& b, double r);

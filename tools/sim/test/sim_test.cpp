@@ -10,6 +10,7 @@
 
 #include "platform/record/recording.hpp"
 #include "tools/sim/laser_model.hpp"
+#include "tools/sim/path_obstacles.hpp"
 #include "tools/sim/sim.hpp"
 #include "tools/sim/trajectory.hpp"
 #include "tools/sim/world.hpp"
@@ -148,6 +149,78 @@ TEST(World, ThinObstaclesHaveThePapersSizesAndLeaveThePathClear) {
   EXPECT_EQ(boats, 2);
   EXPECT_GT(crowns_over_water, 10);
   EXPECT_TRUE(w.gps_denied(w.bridge_x()));
+}
+
+// Distance from p to the segment a-b.
+double segment_distance_m(const Vec3& p, const Vec3& a, const Vec3& b) {
+  const double u = std::clamp((p - a).dot(b - a) / (b - a).squaredNorm(), 0.0, 1.0);
+  return (p - (a + u * (b - a))).norm();
+}
+
+TEST(PathObstacles, ThickBranchesComeWithinAMetreAndAHalfOfTheFlightButClearIt) {
+  World w(WorldParams{.length_m = 1000, .seed = 3});
+  const Trajectory traj(w, /*out_and_back=*/true, 3);
+  const std::vector<Primitive> before = w.primitives();
+  const int n = add_path_obstacles(w, traj, 3);
+  ASSERT_EQ(w.primitives().size(), before.size() + static_cast<std::size_t>(n));
+  EXPECT_GE(n, 5);  // 940 m of river, one every 80-140 m, none by the bridge
+  EXPECT_TRUE(std::is_sorted(w.primitives().begin(), w.primitives().end(),
+                             [](const Primitive& a, const Primitive& b) { return a.min_x < b.min_x; }));
+  auto same = [](const Primitive& a, const Primitive& b) { return a.p0 == b.p0 && a.p1 == b.p1 && a.radius_m == b.radius_m; };
+  std::vector<Primitive> added;
+  for (const Primitive& p : w.primitives()) {
+    if (std::none_of(before.begin(), before.end(), [&](const Primitive& q) { return same(p, q); })) added.push_back(p);
+  }
+  ASSERT_EQ(added.size(), static_cast<std::size_t>(n));  // the world's own obstacles are all still there
+  std::vector<Vec3> path;
+  for (double t = 0; t <= traj.duration_s(); t += 0.01) {
+    Vec3 p;
+    Eigen::Quaterniond q;
+    traj.pose(t, p, q);
+    path.push_back(p);
+  }
+  int overhead = 0, side = 0;
+  for (const Primitive& o : added) {
+    EXPECT_EQ(o.kind, msg::OBSTACLE_BRANCH);
+    EXPECT_GE(2 * o.radius_m, 0.05);
+    EXPECT_LE(2 * o.radius_m, 0.10);
+    double closest_m = 1e9;
+    std::size_t at = 0;
+    for (std::size_t i = 0; i < path.size(); ++i) {
+      const double d = segment_distance_m(path[i], o.p0, o.p1) - o.radius_m;
+      if (d < closest_m) closest_m = d, at = i;
+    }
+    EXPECT_GE(closest_m, 0.9 - 1e-9) << "x " << o.p0.x();  // more than a vehicle radius (0.5 m) clear
+    EXPECT_LE(closest_m, 1.6 + 0.05) << "x " << o.p0.x();  // and close enough to stop for
+    const double lat0 = w.lateral_m(o.p0.x(), o.p0.y()), lat1 = w.lateral_m(o.p1.x(), o.p1.y());
+    if (lat0 * lat1 < 0) {
+      ++overhead;  // across the centerline, above every pass
+      EXPECT_NEAR(o.p0.z(), o.p1.z(), 1e-12);
+      EXPECT_GT(o.p0.z(), path[at].z() + 0.9);
+    } else {
+      ++side;  // from the bank, its tip 0.9-1.4 m from the centerline
+      EXPECT_GE(std::fabs(lat1) - o.radius_m, 0.9 - 0.01);
+      EXPECT_LE(std::fabs(lat1) - o.radius_m, 1.4 + 0.01);
+    }
+    // The laser sees it: a ray from the flight, 10 m before its closest
+    // point, to the branch's nearest point ends on it.
+    const std::size_t from = at > 300 ? at - 300 : 0;  // 3 s at 1.5-4.5 m/s
+    const Vec3 origin = path[from];
+    const Vec3 ab = o.p1 - o.p0;
+    const double u = std::clamp((origin - o.p0).dot(ab) / ab.squaredNorm(), 0.0, 1.0);
+    const Vec3 axis = o.p0 + u * ab;
+    const double expect_m = (axis - origin).norm() - o.radius_m;
+    const Hit hit = w.raycast(origin, (axis - origin).normalized(), 30.0);
+    EXPECT_EQ(hit.surface, Surface::kObject);
+    EXPECT_NEAR(hit.range_m, expect_m, 1e-6) << "x " << o.p0.x();
+  }
+  EXPECT_GE(overhead, 1);
+  EXPECT_GE(side, 1);
+  // Deterministic, and from its own stream: the same seed, the same branches.
+  World w2(WorldParams{.length_m = 1000, .seed = 3});
+  EXPECT_EQ(add_path_obstacles(w2, Trajectory(w2, true, 3), 3), n);
+  ASSERT_EQ(w2.primitives().size(), w.primitives().size());
+  for (std::size_t i = 0; i < w.primitives().size(); ++i) EXPECT_TRUE(same(w.primitives()[i], w2.primitives()[i]));
 }
 
 TEST(Trajectory, FlightIsWithinTheMissionEnvelopeAndSelfConsistent) {
