@@ -52,7 +52,7 @@ void KeySet::clear() {
 }
 
 bool KeySet::insert(std::uint64_t key) {
-  std::size_t h = static_cast<std::size_t>((key * 0x9E3779B97F4A7C15ull) >> 20) & mask_;
+  std::size_t h = slot_of(key);
   for (;;) {
     const std::uint64_t s = slots_[h];
     if ((s >> kGenShift) != gen_) {
@@ -65,16 +65,6 @@ bool KeySet::insert(std::uint64_t key) {
       return true;
     }
     if ((s & kKeyMask) == key) return false;
-    h = (h + 1) & mask_;
-  }
-}
-
-bool KeySet::contains(std::uint64_t key) const {
-  std::size_t h = static_cast<std::size_t>((key * 0x9E3779B97F4A7C15ull) >> 20) & mask_;
-  for (;;) {
-    const std::uint64_t s = slots_[h];
-    if ((s >> kGenShift) != gen_) return false;
-    if ((s & kKeyMask) == key) return true;
     h = (h + 1) & mask_;
   }
 }
@@ -450,8 +440,7 @@ LocalMap::LocalMap(const LocalMapConfig& config)
       pool_(std::make_unique<runtime::FixedPool>(pool_classes(config.budget_bytes - std::min(config.budget_bytes / 2, grid_bytes(config))))),
       coarse_(config.coarse_resolution_m, window_extent(config)),
       near_(near_half_keys(config)),
-      endpoint_set_(config.max_points_per_insert),
-      free_set_(config.max_free_voxels_per_insert + config.max_points_per_insert) {
+      scan_keys_(config.max_free_voxels_per_insert + config.max_points_per_insert) {
   {
     runtime::PoolScope scope(*pool_);
     tree_ = std::make_unique<detail::MapTree>(config_.resolution_m, config_.keep_occupied);
@@ -600,7 +589,7 @@ InsertStats LocalMap::insert_scan(const Eigen::Vector3d& origin_m, std::span<con
 // The voxels the segment a -> b crosses, b's own voxel excluded (as
 // OctoMap's computeRayKeys, whose key ray and per-key bookkeeping cost about
 // as much as the traversal): Amanatides-Woo in key space, t in [0, 1] along
-// the segment, each new voxel deduplicated (near cube, else the key sets).
+// the segment, each new voxel deduplicated (near cube, else scan_keys_).
 void LocalMap::add_fine_segment(const octomap::point3d& a, const octomap::point3d& b, InsertStats& stats) {
   if (free_cells_.size() >= config_.max_free_voxels_per_insert) return;
   octomap::OcTreeKey key;
@@ -628,7 +617,7 @@ void LocalMap::add_fine_segment(const octomap::point3d& a, const octomap::point3
   }
   for (;;) {
     const int near = near_.bit_of(key);
-    if (near >= 0 ? !near_.test_and_set(near) : (!endpoint_set_.contains(pack(key)) && free_set_.insert(pack(key)))) {
+    if (near >= 0 ? !near_.test_and_set(near) : scan_keys_.insert(pack(key))) {
       free_cells_.push_back(key);
       if (free_cells_.size() >= config_.max_free_voxels_per_insert) {
         if (stats.status == InsertStatus::kOk) stats.status = InsertStatus::kFreeSetFull;
@@ -644,8 +633,7 @@ void LocalMap::add_fine_segment(const octomap::point3d& a, const octomap::point3
 }
 
 void LocalMap::insert_chunk(const octomap::point3d& o, std::span<const MapPoint> points, InsertStats& stats) {
-  endpoint_set_.clear();
-  free_set_.clear();
+  scan_keys_.clear();
   endpoints_.clear();
   free_cells_.clear();
   octomap::OcTreeKey origin_key;
@@ -672,7 +660,7 @@ void LocalMap::insert_chunk(const octomap::point3d& o, std::span<const MapPoint>
     if ((p - o).norm_sq() > max_range_sq || !inside(p)) continue;
     octomap::OcTreeKey key;
     if (!tree_->coordToKeyChecked(p, key)) continue;
-    if (const int near = near_.bit_of(key); near >= 0 ? !near_.test_and_set(near) : endpoint_set_.insert(pack(key))) endpoints_.push_back(key);
+    if (const int near = near_.bit_of(key); near >= 0 ? !near_.test_and_set(near) : scan_keys_.insert(pack(key))) endpoints_.push_back(key);
   }
 
   // The free part of each ray (see LocalMapConfig::thin_free_rays): rays in
@@ -810,11 +798,11 @@ void LocalMap::update_inner_nodes() {
   level_a_.insert(level_a_.end(), endpoints_.begin(), endpoints_.end());
   for (unsigned depth = kTreeDepth - 1; depth >= 1; --depth) {
     const auto mask = static_cast<octomap::key_type>(~((1u << (kTreeDepth - depth)) - 1u));
-    free_set_.clear();
+    scan_keys_.clear();
     level_b_.clear();
     for (const octomap::OcTreeKey& k : level_a_) {
       const octomap::OcTreeKey parent(k[0] & mask, k[1] & mask, k[2] & mask);
-      if (free_set_.insert(pack(parent))) level_b_.push_back(parent);
+      if (scan_keys_.insert(pack(parent))) level_b_.push_back(parent);
     }
     tree_->forget_path();  // the last level pruned nodes
     for (const octomap::OcTreeKey& k : level_b_) {

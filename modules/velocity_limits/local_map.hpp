@@ -206,11 +206,20 @@ class KeySet {
   void clear();
   // false if already present or full (full() then true).
   bool insert(std::uint64_t key);
-  bool contains(std::uint64_t key) const;
   bool full() const { return full_; }
 
  private:
   static constexpr int kGenShift = 48;
+  // The hash of the key's 4x4x4-voxel block picks a run of 64 slots (8 cache
+  // lines) and the voxel's place in the block its slot there, so that the
+  // consecutive voxels of a ray mostly share cache lines (a hash of the whole
+  // key sent each to its own line of a 2 MiB table: 76 % more D1 misses).
+  std::size_t slot_of(std::uint64_t key) const {
+    constexpr std::uint64_t kInBlock = 0x0003'0003'0003ull;  // the 2 low bits of each 16-bit axis
+    const std::uint64_t block = key & ~kInBlock;
+    const std::uint64_t in_block = (key & 0x3u) | ((key >> 14) & 0xCu) | ((key >> 28) & 0x30u);
+    return static_cast<std::size_t>((((block * 0x9E3779B97F4A7C15ull) >> 20) << 6) | in_block) & mask_;
+  }
   std::vector<std::uint64_t> slots_;
   std::size_t mask_ = 0;
   std::size_t size_ = 0;
@@ -459,8 +468,10 @@ class LocalMap {
   double half_extent_ = 0;
   detail::CoarseFreeGrid coarse_;
   detail::NearCube near_;
-  detail::KeySet endpoint_set_;
-  detail::KeySet free_set_;
+  // The cells one insert updates, endpoints first (so a free ray skips a
+  // cell the scan hit), outside the near cube; then the inner-node pass's
+  // parents, level by level.
+  detail::KeySet scan_keys_;
   std::vector<octomap::OcTreeKey> endpoints_;
   std::vector<octomap::OcTreeKey> free_cells_;
   std::vector<octomap::OcTreeKey> level_a_;

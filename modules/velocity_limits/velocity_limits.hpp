@@ -70,7 +70,7 @@
 //          scratch for FCL. Then the subscription rings (2 clouds of 43,240
 //          points reserved, ~2.8 MB, plus CDR decode buffers), one MapPoint
 //          buffer of 43,240 points (0.7 MB), the detection table (1.5k
-//          doubles) and the map's key sets. Measured: 77,410,825 bytes in
+//          doubles) and the map's key set. Measured: 75,780,202 bytes in
 //          configure (VelocityLimits.SteadyStateDoesNotAllocateAndStaysInBudget).
 //          Per scan: zero heap allocations over 400 scans after warm-up (same test).
 // Order    on each cloud the limits go out first: distances from the map so
