@@ -50,7 +50,7 @@ target_compile_definitions(products_cli_test PRIVATE RIVERMAP_CLI_PATH="${RIVERM
 add_dependencies(products_cli_test rivermap)
 
 # `rivermap sim --path-obstacles` + the safety graph + `rivermap eval`: issue 4's
-# stopping-distance check on a one-minute flight it generates (about a minute).
+# stopping-distance check on a 14 s flight it generates (about 15 s).
 rivermap_test(path_obstacles_cli_test HEAVY SOURCES cli/path_obstacles_cli_test.cpp PROPERTIES TIMEOUT 600)
 target_compile_definitions(path_obstacles_cli_test PRIVATE RIVERMAP_CLI_PATH="${RIVERMAP_CLI}")
 add_dependencies(path_obstacles_cli_test rivermap)

@@ -106,7 +106,7 @@ int cmd_sim(const std::vector<std::string>& args) {
               static_cast<unsigned long long>(rep.gt_pose));
   std::printf("camera:    %llu stereo pairs at %.2f Hz (the sensor's full rate is %.0f Hz), with river masks\n",
               static_cast<unsigned long long>(rep.camera_frames), rep.camera_rate_hz, sim::kCameraMaxRate_hz);
-  if (opts.path_obstacles) std::printf("path:      %d branches by the flight path\n", rep.path_obstacles);
+  if (opts.path_obstacles) std::printf("path:      branches by the flight path: %d\n", rep.path_obstacles);
   std::printf("gps:       %llu fixes, %llu without a fix (canopy, bridge)\n", static_cast<unsigned long long>(rep.gps),
               static_cast<unsigned long long>(rep.gps_denied));
   std::printf("generated: %s in %.1f s (%.2f x real time)\n", out.c_str(), wall, rep.mission_s / wall);
