@@ -10,6 +10,8 @@
 #include <cmath>
 #include <limits>
 #include <numbers>
+#include <utility>
+#include <vector>
 
 #include "platform/clock/clock.hpp"
 #include "platform/record/recording.hpp"
@@ -17,9 +19,9 @@
 #include "tools/sim/camera_render.hpp"
 #include "tools/sim/canopy_grid.hpp"
 #include "tools/sim/laser_model.hpp"
+#include "tools/sim/path_obstacles.hpp"
 #include "tools/sim/rng.hpp"
 #include "tools/sim/trajectory.hpp"
-#include "tools/sim/path_obstacles.hpp"
 #include "tools/sim/world.hpp"
 
 namespace rivermap::sim {
@@ -278,13 +280,14 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
             ? std::string("stereo camera rendered at ") + rate +
                   " Hz, below the Bumblebee2's 15 Hz (rivermap sim --camera-rate 15 renders the full rate)"
             : std::string("stereo camera at the sensor's full 15 Hz");
-    if (Status st = w.add_metadata("rivermap.sim", {{"mission", river2km ? "river2km" : "smoke"},
-                                                    {"seed", std::to_string(options.seed)},
-                                                    {"camera_rate_hz", rate},
-                                                    {"camera_sensor_rate_hz", "15"},
-                                                    {"camera", camera_note},
-                                                    {"path_obstacles", std::to_string(rep.path_obstacles)}});
-        !st) {
+    std::vector<std::pair<std::string, std::string>> meta = {{"mission", river2km ? "river2km" : "smoke"},
+                                                             {"seed", std::to_string(options.seed)},
+                                                             {"camera_rate_hz", rate},
+                                                             {"camera_sensor_rate_hz", "15"},
+                                                             {"camera", camera_note}};
+    // Only when asked for: a default recording stays byte for byte what it was.
+    if (options.path_obstacles) meta.emplace_back("path_obstacles", std::to_string(rep.path_obstacles));
+    if (Status st = w.add_metadata("rivermap.sim", meta); !st) {
       return st;
     }
   }
