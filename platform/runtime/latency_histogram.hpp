@@ -1,9 +1,11 @@
 // A fixed-size log-linear histogram of durations [ns], for the timing report
-// (latency from capture to publish, step cycle time). No allocation: 16
+// (latency from capture to publish, step cycle time). No allocation: 128
 // linear sub-buckets per power of two, so a quantile is reported as the upper
-// edge of its bucket, at most 1/16 = 6.25 % above the true value (never below
-// it), clamped to the exact maximum. Values below 16 ns are exact; values from
-// 2^kMaxExponent ns (~550 s) on share the last bucket.
+// edge of its bucket, at most 1/128 = 0.78 % above the true value (never
+// below it), clamped to the exact maximum. (16 sub-buckets put 4.98-5.24 ms
+// in one bucket, too coarse to tell a 5 ms p99 goal; now 4.981-5.014 ms.)
+// Values below 128 ns are exact; values from 2^kMaxExponent ns (~550 s) on
+// share the last bucket. 4352 counters: 17 KB.
 #pragma once
 
 #include <array>
@@ -15,7 +17,7 @@ namespace rivermap::runtime {
 
 class LatencyHistogram {
  public:
-  static constexpr unsigned kSubBits = 4;                  // 16 sub-buckets per octave
+  static constexpr unsigned kSubBits = 7;                  // 128 sub-buckets per octave
   static constexpr std::uint64_t kSub = 1u << kSubBits;
   static constexpr unsigned kMaxExponent = 39;              // 2^39 ns = 549.8 s
   static constexpr std::size_t kBuckets = (kMaxExponent - kSubBits + 2) * kSub;
