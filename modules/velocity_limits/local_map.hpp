@@ -213,7 +213,8 @@ class KeySet {
   // The hash of the key's 4x4x4-voxel block picks a run of 64 slots (8 cache
   // lines) and the voxel's place in the block its slot there, so that the
   // consecutive voxels of a ray mostly share cache lines (a hash of the whole
-  // key sent each to its own line of a 2 MiB table: 76 % more D1 misses).
+  // key sent each voxel to its own line of the 2 MiB table: 4.2x the D1
+  // misses in BM_InsertScan).
   std::size_t slot_of(std::uint64_t key) const {
     constexpr std::uint64_t kInBlock = 0x0003'0003'0003ull;  // the 2 low bits of each 16-bit axis
     const std::uint64_t block = key & ~kInBlock;

@@ -213,11 +213,10 @@ TEST(SimVelocityLimits, NoViolationsAndNotStoppedForNoReason) {
   EXPECT_LT(static_cast<double>(fwd_zero), 0.1 * static_cast<double>(fwd.size()));
 }
 
-
 // Issue 4 in the module's own map: smoke seed 7 with `--path-obstacles` has a
-// 7.6 cm branch from the bank to 1.03 m beside the path at x = 36 m, passed
+// 8.6 cm branch from the bank to 1.03 m beside the path at x = 36 m, passed
 // at 11.1 s at 4.12 m/s. An occupied voxel next to its axis (within one voxel,
-// over the 3 m of it nearest the flight) must be in the map from before the
+// over the 6 m of it nearest the flight) must be in the map from before the
 // vehicle is within stopping distance of it (eval's rule, eq. 6) to the end,
 // never erased by the free rays that pass beside it.
 TEST(SimVelocityLimits, ABranchByThePathIsOccupiedInTheMapBeforeStoppingDistance) {
