@@ -20,7 +20,7 @@ rivermap_benchmark(bench_local_map SOURCES test/bench_local_map.cpp DEPS riverma
 rivermap_library(rivermap_velocity_limits SOURCES limits.cpp velocity_limits.cpp
                  DEPS rivermap_local_map rivermap_detection_confidence rivermap_runtime)
 if(RIVERMAP_BUILD_TESTS)
-  rivermap_test(velocity_limits_test SOURCES test/velocity_limits_test.cpp DEPS rivermap_velocity_limits)
+  rivermap_test(velocity_limits_test SOURCES test/velocity_limits_test.cpp DEPS rivermap_velocity_limits rivermap_eval)
   # End to end on the simulator (10 s of the smoke mission through laser_registration and this module).
   rivermap_test(velocity_limits_sim_test SOURCES test/sim_velocity_limits_test.cpp
                 DEPS rivermap_velocity_limits rivermap_laser_registration rivermap_sim rivermap_record rivermap_eval

@@ -1196,13 +1196,12 @@ void LocalMap::vertical_distances(const Eigen::Vector3d& origin_m, double max_ra
   const Eigen::Vector3d lo_w = window_min() - anchor_;
   const Eigen::Vector3d hi_w = window_max() - anchor_;
   const double floor_map_z = floor_z_m - anchor_.z();
-  constexpr int kRingRays = 8;
   for (const bool up : {true, false}) {
     float& best = up ? out.up_unknown_m : out.down_unknown_m;
-    for (int ring = 0; ring < 3; ++ring) {
-      const double polar = 0.5 * ring * cone_half_angle_rad;
-      for (int k = 0; k < (ring == 0 ? 1 : kRingRays); ++k) {
-        const double az = 2 * M_PI * k / kRingRays;
+    for (int ring = 0; ring <= kConeRings; ++ring) {
+      const double polar = cone_half_angle_rad * ring / kConeRings;
+      for (int k = 0; k < (ring == 0 ? 1 : kConeRingRays); ++k) {
+        const double az = 2 * M_PI * k / kConeRingRays;
         const Eigen::Vector3d d(std::sin(polar) * std::cos(az), std::sin(polar) * std::sin(az), (up ? 1 : -1) * std::cos(polar));
         const double t_window = window_exit(o, d, lo_w, hi_w, max_range_m);
         double t_stop = t_window;

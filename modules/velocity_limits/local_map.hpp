@@ -159,9 +159,16 @@ struct InsertStats {
 // centred at azimuth (i + 0.5) * 5 deg from +x, counter-clockwise).
 // The sector volume: azimuth within the sector, within max_range, and
 // vertically |dz| <= kSectorHalfHeightM + horizontal distance * tan(kSectorElevationRad).
+// kSectorElevationRad is velocity_limits.idl's VELOCITY_LIMITS_SECTOR_ELEVATION_RAD
+// (velocity_limits_test checks that they agree).
 inline constexpr std::size_t kSectorCount = 72;
 inline constexpr double kSectorHalfHeightM = 0.5;
 inline constexpr double kSectorElevationRad = 0.15;
+// The up / down cones reach down (up) to the sectors' elevation, so that every
+// point is in a sector volume or a cone: one with dz > kSectorHalfHeightM + h
+// tan(kSectorElevationRad) is above that elevation. (With a 45 deg cone a
+// branch 1 m up and 2 m ahead was in neither.)
+inline constexpr double kVerticalConeHalfAngleRad = M_PI / 2 - kSectorElevationRad;
 struct SectorDistances {
   // Nearest occupied voxel overlapping the sector volume (distance from the
   // origin to the voxel's nearest point); max_range if none. Guaranteed: no
@@ -179,8 +186,9 @@ struct SectorDistances {
 // up and down velocity limits). Occupied: guaranteed like the sectors (every
 // occupied voxel overlapping the cone counts; a voxel counts when its highest
 // (lowest) corner is above (below) the cone surface at its nearest horizontal
-// distance: conservative). Unknown: sampled on the axis and on rings of 8 rays
-// at half and full cone angle, up to the first occupied voxel; for the down
+// distance: conservative). Unknown: sampled on the axis and on kConeRings
+// rings of 8 rays at 1/kConeRings .. 1 of the cone angle, up to the first
+// occupied voxel; for the down
 // cone a ray ends, not unknown, at floor_z_m (the water plane: below it is
 // river, never an obstacle). max_range if none.
 struct VerticalDistances {
@@ -407,7 +415,10 @@ class LocalMap {
   std::size_t last_sector_seeds_applied() const { return last_seeds_applied_; }
   static constexpr std::array<double, 3> kUnknownRayElevationsRad = {-kSectorElevationRad, 0.0, kSectorElevationRad};
   // See VerticalDistances (same cost class as sector_distances: one pruned
-  // descent and 2 x 17 rays).
+  // descent and 2 x (1 + 8 kConeRings) rays). Four rings keep the rays of the
+  // wide cone (kVerticalConeHalfAngleRad) about 20 deg apart in polar angle.
+  static constexpr int kConeRings = 4;
+  static constexpr int kConeRingRays = 8;
   void vertical_distances(const Eigen::Vector3d& origin_m, double max_range_m, double cone_half_angle_rad,
                           double floor_z_m, VerticalDistances& out) const;
 

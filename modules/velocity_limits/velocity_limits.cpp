@@ -19,7 +19,6 @@ constexpr float kSectorDeg = 360.0f / static_cast<float>(vl::kSectorCount);
 constexpr double kCmPerM = 100.0;
 constexpr std::uint16_t kMinDistanceCm = 10;  // the Hokuyo's minimum range
 constexpr double kInf = std::numeric_limits<double>::infinity();
-constexpr double kDegToRad = M_PI / 180.0;
 constexpr std::array<const char*, VelocityLimitsModule::kCauses> kCauseText = {
     "laser scans stale: limits zero", "sweep encoder stale: limits zero", "pose stale: limits zero",
     "registered clouds stale: limits zero", "sweep not turning: limits zero"};
@@ -49,7 +48,6 @@ Status VelocityLimitsModule::configure(runtime::ModuleContext& ctx) {
   accel_ = cfg->get_double("accel_m_s2");
   max_speed_ = cfg->get_double("max_speed_m_s");
   range_m_ = cfg->get_double("laser_max_range_m");
-  cone_rad_ = cfg->get_double("vertical_cone_deg") * kDegToRad;
   water_z_ = cfg->get_double("water_plane_z_m");
   obstacle_length_m_ = cfg->get_double("min_obstacle_length_m");
   period_ns_ = seconds_to_ns(1.0 / cfg->get_double("publish_rate_hz"));
@@ -213,8 +211,8 @@ void VelocityLimitsModule::on_cloud(const msg::PointCloud& cloud) {
 void VelocityLimitsModule::compute_distances(const Eigen::Vector3d& scan_origin_m) {
   if (!have_pose_) return;
   map_->sector_distances(position_m_, range_m_, sectors_);
-  map_->vertical_distances(position_m_, range_m_, cone_rad_, water_z_, vertical_);
-  map_->add_pending_returns(scan_origin_m, points_, position_m_, range_m_, cone_rad_, sectors_, vertical_);
+  map_->vertical_distances(position_m_, range_m_, vl::kVerticalConeHalfAngleRad, water_z_, vertical_);
+  map_->add_pending_returns(scan_origin_m, points_, position_m_, range_m_, vl::kVerticalConeHalfAngleRad, sectors_, vertical_);
   have_distances_ = true;
 }
 

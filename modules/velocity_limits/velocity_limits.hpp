@@ -36,7 +36,9 @@
 //          sectors (volume |dz| <= 0.5 m + 8.6 deg) mapped to the body with
 //          the yaw only (the limits are horizontal directions); a body sector
 //          takes the min of the 1-2 world sectors it overlaps. Up / down: a
-//          cone of vertical_cone_deg about the vertical; down also stops at
+//          cone about the vertical reaching down (up) to the sectors' 8.6 deg
+//          (kVerticalConeHalfAngleRad), so that every obstacle limits the
+//          directions it lies in (velocity_limits.idl); down also stops at
 //          the water plane (water_plane_z_m: never an obstacle, never unknown)
 //          and is clamped by the height above it: D_down <= z - water_plane.
 //          Behind / around an unobserved vehicle position the unknown distance
@@ -124,7 +126,7 @@ class VelocityLimitsModule final : public runtime::Module {
   static constexpr std::uint16_t kFaultPublish = 120;          // error
   static constexpr std::uint16_t fault_code(Cause c) { return static_cast<std::uint16_t>(kFaultStaleBase + c); }
 
-  static constexpr std::array<config::ParamSpec, 20> kParams{{
+  static constexpr std::array<config::ParamSpec, 19> kParams{{
       {.key = "pose_source", .type = config::ParamType::kEnum, .unit = "", .default_value = "ground_truth",
        .choices = "ground_truth|estimate",
        .description = "ground_truth = rt/gt/pose (simulator), estimate = rt/estimation/pose_highrate"},
@@ -154,8 +156,6 @@ class VelocityLimitsModule final : public runtime::Module {
        .max = 10000, .description = "encoder readings (or scans) with an unchanged sweep angle = stalled"},
       {.key = "publish_rate_hz", .type = config::ParamType::kDouble, .unit = "Hz", .default_value = "20", .min = 10,
        .max = 200, .description = "timer rate: limits go out at least this often, and stale checks run"},
-      {.key = "vertical_cone_deg", .type = config::ParamType::kDouble, .unit = "deg", .default_value = "45",
-       .min = 5, .max = 80, .description = "half angle of the up / down cones"},
       {.key = "water_plane_z_m", .type = config::ParamType::kDouble, .unit = "m", .default_value = "0",
        .min = -10000, .max = 10000, .description = "water surface height in FRAME_WORLD_ENU (down limit)"},
       {.key = "map_resolution_m", .type = config::ParamType::kDouble, .unit = "m", .default_value = "0.1",
@@ -222,7 +222,7 @@ class VelocityLimitsModule final : public runtime::Module {
   Counters counters_;
 
   // Config.
-  double cspace_m_ = 0, reaction_s_ = 0, accel_ = 0, max_speed_ = 0, range_m_ = 0, cone_rad_ = 0, water_z_ = 0;
+  double cspace_m_ = 0, reaction_s_ = 0, accel_ = 0, max_speed_ = 0, range_m_ = 0, water_z_ = 0;
   double obstacle_length_m_ = 0;
   TimeNs stale_after_ns_ = 0, period_ns_ = 0;
   std::int64_t stall_count_ = 0;

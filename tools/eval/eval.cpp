@@ -15,7 +15,6 @@ namespace {
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
 constexpr double kDegPerRad = 180.0 / M_PI;
-constexpr double kVerticalConeDeg = 45.0;  // beyond this elevation the up/down limits apply
 constexpr double kSecondsPerNs = 1e-9;
 
 Eigen::Vector3d vec(const Vec3& v) { return {v[0], v[1], v[2]}; }
@@ -522,11 +521,12 @@ double published_limit_m_s(const LimitSample& l, const Quat& q_world_body, const
   for (float s : l.max_speed_m_s) {
     if (!std::isfinite(s)) return 0.0;
   }
-  const Eigen::Vector3d u = quat(q_world_body).conjugate() * vec(u_world);  // FRD
-  const double elevation_deg = std::asin(std::clamp(-u.z() / u.norm(), -1.0, 1.0)) * kDegPerRad;
-  if (std::abs(elevation_deg) > kVerticalConeDeg) {
-    return elevation_deg > 0.0 ? l.max_speed_up_m_s : l.max_speed_down_m_s;
+  const Eigen::Vector3d uw = vec(u_world);
+  const double elevation_rad = std::asin(std::clamp(uw.z() / uw.norm(), -1.0, 1.0));  // ENU: z up
+  if (std::abs(elevation_rad) > kLimitSectorElevationRad) {
+    return elevation_rad > 0.0 ? l.max_speed_up_m_s : l.max_speed_down_m_s;
   }
+  const Eigen::Vector3d u = quat(q_world_body).conjugate() * uw;  // FRD
   const double azimuth_deg = std::atan2(u.y(), u.x()) * kDegPerRad;
   std::size_t best = 0;
   double best_diff = kInf;

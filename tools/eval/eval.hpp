@@ -316,10 +316,14 @@ struct LimitSample {  // a VelocityLimits
 // Largest v with margin + reaction * v + v^2 / accel <= distance (eq. 6, known
 // obstacle); 0 when distance <= margin.
 double safe_speed_m_s(double distance_m, const SafetyParams& p);
-// The published limit in world direction u (unit) at attitude q: u in body
-// FRD; |elevation| > 45 deg -> up (u_frd.z < 0) or down limit, else the sector
-// whose centre angle_offset + i * increment is nearest atan2(y, x). A
-// fail-safe or NaN-holding message limits to 0.
+// velocity_limits.idl's VELOCITY_LIMITS_SECTOR_ELEVATION_RAD (eval links no
+// messages; velocity_limits_test checks that the two agree).
+inline constexpr double kLimitSectorElevationRad = 0.15;
+// The published limit in world direction u (unit, ENU) at attitude q, by the
+// message's rule: elevation above the world horizontal > kLimitSectorElevationRad
+// -> the up limit, < -kLimitSectorElevationRad -> the down limit, else the
+// sector whose centre angle_offset + i * increment is nearest the azimuth of
+// u in body FRD. A fail-safe or NaN-holding message limits to 0.
 double published_limit_m_s(const LimitSample& l, const Quat& q_world_body, const Vec3& u_world);
 // For each limit message inside the gt span: the true state at t_ns; for each
 // obstacle with 0 < D <= range_m (D = distance_to_surface), u = unit vector to

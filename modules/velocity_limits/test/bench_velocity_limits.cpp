@@ -78,7 +78,7 @@ void BM_ScanToLimits(benchmark::State& state) {
     const double c1 = thread_cpu_ns();
     h.module().map().sector_distances(p, 30.0, sd);
     const double c2 = thread_cpu_ns();
-    h.module().map().vertical_distances(p, 30.0, M_PI / 4, 0.0, vd);
+    h.module().map().vertical_distances(p, 30.0, velocity_limits::kVerticalConeHalfAngleRad, 0.0, vd);
     vertical_ns.push_back(thread_cpu_ns() - c2);
     sector_ns.push_back(c2 - c1);
     state.ResumeTiming();

@@ -587,5 +587,70 @@ TEST(LocalMap, TinyBudgetNeverOverflowsThePool) {
   expect_pool_matches_tree(map);
 }
 
+// Every occupied voxel limits the directions it lies in (velocity_limits.idl):
+// one whose point is above the sector elevation is within the up cone's
+// distance, below it the down cone's, else its azimuth's sector's. One return
+// per map, at random directions and ranges (elevations up to 80 deg, within
+// the window's height).
+TEST(LocalMap, EveryOccupiedVoxelIsInItsSectorOrCone) {
+  std::mt19937 rng(20261225);
+  std::uniform_real_distribution<double> az(-M_PI, M_PI), el(-80.0 * M_PI / 180, 80.0 * M_PI / 180), range(1.0, 25.0);
+  LocalMapConfig c = small_config();
+  c.budget_bytes = 8u << 20;
+  const Vector3d o(0, 0, 0.05);
+  constexpr double kFloorZ = -100.0;  // no water within the range
+  std::size_t up = 0, down = 0, level = 0;
+  for (int trial = 0; trial < 150; ++trial) {
+    const double a = az(rng), e = el(rng);
+    double r = range(rng);
+    while (std::abs(r * std::sin(e)) > c.z_above_m - 0.5) r = range(rng);  // inside the window's +-8 m
+    const Vector3d p = o + r * Vector3d(std::cos(e) * std::cos(a), std::cos(e) * std::sin(a), std::sin(e));
+    LocalMap map(c);
+    map.recentre(Vector3d::Zero());  // voxel faces on multiples of the resolution
+    const std::vector<MapPoint> pts{{static_cast<float>(p.x()), static_cast<float>(p.y()), static_cast<float>(p.z()), PointKind::kReturn}};
+    map.insert_scan(o, pts);
+    SectorDistances s;
+    VerticalDistances v;
+    map.sector_distances(o, 30.0, s);
+    map.vertical_distances(o, 30.0, kVerticalConeHalfAngleRad, kFloorZ, v);
+    const double d = (p - o).norm();  // the voxel's nearest point is no farther
+    double got = 0;
+    if (e > kSectorElevationRad) {
+      got = v.up_occupied_m, ++up;
+    } else if (e < -kSectorElevationRad) {
+      got = v.down_occupied_m, ++down;
+    } else {
+      const int sector = static_cast<int>(std::floor((a < 0 ? a + 2 * M_PI : a) / (2 * M_PI / kSectorCount)));
+      got = s.occupied_m[static_cast<std::size_t>(sector) % kSectorCount], ++level;
+    }
+    ASSERT_LE(got, d + 1e-4) << "trial " << trial << " az " << a << " el " << e << " r " << r;
+    ASSERT_GE(got, d - std::sqrt(3.0) * c.resolution_m - 1e-4) << "trial " << trial;
+  }
+  // Each rule was exercised.
+  EXPECT_GT(up, 20u);
+  EXPECT_GT(down, 20u);
+  EXPECT_GT(level, 5u);
+}
+
+// The case the wide cones are for: a branch 1 m up and 2 m ahead (26.6 deg)
+// is above every sector's band (0.5 + 2 x tan(0.15) = 0.80 m at 2 m); the up
+// cone holds it. A 45 deg cone, as before, held it neither.
+TEST(LocalMap, ABranchOneMetreUpTwoAheadLimitsTheUpCone) {
+  LocalMap map(small_config());
+  const Vector3d o(0, 0, 0.05);
+  map.recentre(Vector3d::Zero());  // voxel faces on multiples of the resolution
+  const std::vector<MapPoint> pts{{2.05f, 0.05f, 1.05f, PointKind::kReturn}};  // the voxel [2, 2.1] x [0, 0.1] x [1, 1.1]
+  map.insert_scan(o, pts);
+  SectorDistances s;
+  VerticalDistances v, v45;
+  map.sector_distances(o, 30.0, s);
+  map.vertical_distances(o, 30.0, kVerticalConeHalfAngleRad, -100.0, v);
+  map.vertical_distances(o, 30.0, M_PI / 4, -100.0, v45);
+  const double nearest = std::hypot(2.0, 1.0 - 0.05);  // to the voxel's corner (2, 0, 1)
+  EXPECT_NEAR(v.up_occupied_m, nearest, 1e-5);
+  EXPECT_FLOAT_EQ(v45.up_occupied_m, 30.0f);
+  for (std::size_t k = 0; k < kSectorCount; ++k) EXPECT_FLOAT_EQ(s.occupied_m[k], 30.0f) << k;
+}
+
 }  // namespace
 }  // namespace rivermap::velocity_limits

@@ -6,6 +6,7 @@
 
 #include "modules/velocity_limits/test/vl_fixture.hpp"
 #include "tests/support/alloc_counter.hpp"
+#include "tools/eval/eval.hpp"
 
 namespace rivermap::modules {
 namespace {
@@ -258,6 +259,18 @@ TEST(VelocityLimits, SteadyStateDoesNotAllocateAndStaysInBudget) {
 TEST(VelocityLimitsConfig, OutOfRangeIsRefused) {
   Harness h("velocity_limits:\n  publish_rate_hz: 5\n");
   EXPECT_FALSE(h.status().is_ok());
+  // The cones are no longer configurable: a narrower one would leave a gap
+  // between them and the sectors.
+  Harness cone("velocity_limits:\n  vertical_cone_deg: 45\n");
+  EXPECT_FALSE(cone.status().is_ok());
+}
+
+// One rule splits the directions between sectors and up / down: the
+// message's, the map's and the eval's.
+TEST(VelocityLimits, TheSectorElevationIsTheMessagesEverywhere) {
+  EXPECT_EQ(vl::kSectorElevationRad, msg::VELOCITY_LIMITS_SECTOR_ELEVATION_RAD);
+  EXPECT_EQ(eval::kLimitSectorElevationRad, msg::VELOCITY_LIMITS_SECTOR_ELEVATION_RAD);
+  EXPECT_DOUBLE_EQ(vl::kVerticalConeHalfAngleRad + vl::kSectorElevationRad, M_PI / 2);
 }
 
 TEST(Limits, WorldSectorsOfBodySector) {

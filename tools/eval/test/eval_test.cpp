@@ -414,6 +414,27 @@ TEST(EvalSafety, TheLimitIsReadFromTheSectorFacingTheObstacle) {
   EXPECT_EQ(limit_violations(climbing, above, std::vector<LimitSample>{down}, p).violations, 0u);
 }
 
+// The message's rule: above the sector elevation (0.15 rad) a direction takes
+// the up limit. A branch 1 m up and 2 m ahead (26.6 deg up, 5 cm radius):
+// D = sqrt(5) - 0.05 = 2.186 m, eq. 6 allows 2.664 m/s; climbing at (3, 0,
+// 1.5) m/s the speed toward it is 7.5 / sqrt(5) = 3.354 m/s.
+TEST(EvalSafety, ABranchAboveTheSectorElevationIsReadFromTheUpLimit) {
+  const SafetyParams p;
+  const std::vector<Obstacle> branch{{ObstacleKind::kCanopy, {2, 0, 1}, {2, 0, 1}, 0.05}};
+  const auto climbing = hover_at_origin({3, 0, 1.5});
+  LimitSample up_open = uniform_limits(1.0f);
+  up_open.max_speed_up_m_s = 4.0f;
+  LimitSample forward_open = uniform_limits(1.0f);
+  forward_open.max_speed_m_s[0] = 4.0f;
+  EXPECT_EQ(limit_violations(climbing, branch, std::vector<LimitSample>{up_open}, p).violations, 1u);
+  EXPECT_EQ(limit_violations(climbing, branch, std::vector<LimitSample>{forward_open}, p).violations, 0u);
+  // 0.1 m up over 2 m (2.9 deg): the forward sector's.
+  const std::vector<Obstacle> level{{ObstacleKind::kCanopy, {2, 0, 0.1}, {2, 0, 0.1}, 0.05}};
+  const auto flying = hover_at_origin({3, 0, 0.15});
+  EXPECT_EQ(limit_violations(flying, level, std::vector<LimitSample>{forward_open}, p).violations, 1u);
+  EXPECT_EQ(limit_violations(flying, level, std::vector<LimitSample>{up_open}, p).violations, 0u);
+}
+
 // The mean limit along the true velocity: flying east (sector 0 = forward
 // FRD), 1.5 and 2.5 m/s ahead give 2.0; the sideways limits do not count, and
 // neither does a message while the vehicle is slower than 0.5 m/s.
