@@ -32,8 +32,11 @@
 // changes reveal: with the axis along body forward, heading changes in the
 // river's bends do (weakly); with the axis along body up (the simulator's
 // current base, tools/sim/laser_model.hpp), only roll and pitch do, a few
-// degrees, too little in 25 s. So tau_x is estimated only when its formal
-// sigma is <= 2 mm, else held at the hand-measured value (AxisTranslation).
+// degrees in level flight, too little in 25 s. So tau_x is estimated only when
+// its formal sigma is <= 2 mm, else held at the hand-measured value
+// (AxisTranslation). A calibration manoeuvre makes it observable: swaying in
+// place, +-20 deg of roll and +-16 deg of pitch for 20 s (`rivermap sim
+// --calibration-sway 20`; formal sigma 0.23-0.32 mm, so it is estimated).
 // phi_x is exactly an encoder zero offset: the encoder floors its angles (mean
 // bias half a count), which the estimate absorbs about base x
 // (absorb_encoder_bias()).
@@ -50,6 +53,10 @@
 // - sweep axis along body up, seeds 1-2: tau_x formal sigma 3.4-3.7 mm, so
 //   held: 0.044 deg; across the axis 0.03-0.11 mm; along it the start's own
 //   error (6.8 and 4.4 mm, the injected misalignment's axis component).
+// - the same with the 20 s calibration sway, seeds 1-6: 0.0404-0.0457 deg,
+//   0.52-2.46 mm, nearly all along the axis (block jackknife sigma of tau_x
+//   0.60-1.35 mm), 6.0-10.3 s CPU. (At +-10 / 8 deg: 0.38-3.07 mm; a 40 s
+//   sway at that tilt, seeds 1 and 5: 2.67 and 2.41 mm.)
 #pragma once
 
 #include <Eigen/Core>

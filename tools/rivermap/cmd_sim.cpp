@@ -12,7 +12,7 @@ namespace rivermap::cli {
 
 namespace {
 constexpr const char* kSimHelp = R"(usage: rivermap sim --mission {smoke|river2km} [--seed N] [--duration S] [--gps-rate HZ]
-                    [--camera-rate HZ] [--render-threads N] [--path-obstacles] --out FILE.mcap
+                    [--camera-rate HZ] [--render-threads N] [--path-obstacles] [--calibration-sway S] --out FILE.mcap
 
 Generates a mission in the procedural river world: every raw sensor topic at
 its rate, as the drivers publish it, and the ground truth on rt/gt/*.
@@ -29,6 +29,10 @@ options:
   --path-obstacles  add 5-10 cm branches by the flight path, every 80-140 m:
                   across it 1.0-1.6 m above the vehicle, or from the bank to
                   0.9-1.4 m beside it (the world is otherwise the same)
+  --calibration-sway S  after the first 2 s of hover, S seconds (10 to 120)
+                  of swaying in place (+-20 deg roll, +-16 deg pitch) before
+                  the flight: the motion `rivermap calibrate-laser` needs to
+                  estimate the mount's offset along the sweep axis
 )";
 
 bool parse_number(const std::string& s, double& out) {
@@ -79,6 +83,10 @@ int cmd_sim(const std::vector<std::string>& args) {
       ++i;
     } else if (a == "--path-obstacles") {
       opts.path_obstacles = true;
+    } else if (a == "--calibration-sway" && has_value && parse_number(args[i + 1], v) && v >= sim::kMinSway_s &&
+               v <= sim::kMaxSway_s) {
+      opts.calibration_sway_s = v;
+      ++i;
     } else if (a == "--out" && has_value) {
       out = args[++i];
     } else {

@@ -257,7 +257,7 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
   const auto t_begin = std::chrono::steady_clock::now();
   const bool river2km = options.mission == Mission::kRiver2km;
   World world(WorldParams{.length_m = river2km ? 1000.0 : 300.0, .seed = options.seed});
-  Trajectory traj(world, river2km, options.seed);
+  Trajectory traj(world, river2km, options.seed, options.calibration_sway_s);
   if (options.path_obstacles) rep.path_obstacles = add_path_obstacles(world, traj, options.seed);
   Rng rng(options.seed * 0x9E3779B97F4A7C15ULL + 3);
 
@@ -287,6 +287,11 @@ Status simulate(const SimOptions& options, const std::string& out_path, SimRepor
                                                              {"camera", camera_note}};
     // Only when asked for: a default recording stays byte for byte what it was.
     if (options.path_obstacles) meta.emplace_back("path_obstacles", std::to_string(rep.path_obstacles));
+    if (options.calibration_sway_s > 0) {
+      char sway[64];
+      std::snprintf(sway, sizeof sway, "%.3g", options.calibration_sway_s);
+      meta.emplace_back("calibration_sway_s", sway);
+    }
     if (Status st = w.add_metadata("rivermap.sim", meta); !st) {
       return st;
     }

@@ -50,8 +50,10 @@ struct SimOptions {
   double camera_rate_hz = 0.0;    // [Hz] 0 = kDefaultCameraRate_hz; <= kCameraMaxRate_hz
   int render_threads = 2;         // rows of each view split over this many threads
   bool path_obstacles = false;    // add 5-10 cm branches by the flight path (path_obstacles.hpp)
+  double calibration_sway_s = 0;  // [s] > 0: sway this long after the first hover (trajectory.hpp)
 };
 
+inline constexpr double kMinSway_s = 10.0, kMaxSway_s = 120.0;  // [s] `rivermap sim --calibration-sway S`
 inline constexpr double kCameraMaxRate_hz = 15.0;      // the Bumblebee2's rate
 inline constexpr double kDefaultCameraRate_hz = 5.0;   // what the missions render by default
 

@@ -27,10 +27,14 @@ double smoother_d(double u) {
   if (u <= 0 || u >= 1) return 0.0;
   return 30 * u * u * (u - 1) * (u - 1);
 }
+double smoother_dd(double u) {
+  if (u <= 0 || u >= 1) return 0.0;
+  return 60 * u * (1 - u) * (1 - 2 * u);
+}
 }  // namespace
 
-Trajectory::Trajectory(const World& world, bool out_and_back, std::uint64_t seed)
-    : world_(world), out_and_back_(out_and_back) {
+Trajectory::Trajectory(const World& world, bool out_and_back, std::uint64_t seed, double sway_s)
+    : world_(world), out_and_back_(out_and_back), sway_s_(std::max(sway_s, 0.0)), start_s_(hover_s_ + sway_s_) {
   Rng rng(seed * 31 + 7);
   phase_v_ = rng.uniform(0, kTwoPi);
   phase_h_ = rng.uniform(0, kTwoPi);
@@ -75,7 +79,7 @@ Trajectory::Trajectory(const World& world, bool out_and_back, std::uint64_t seed
   const double d_end = leg_s_table_[i_end] + (f_end - static_cast<double>(i_end)) * (leg_s_table_[i_end + 1] - leg_s_table_[i_end]);
   const double scale = distance / d_end;
   for (double& v : leg_s_table_) v *= scale;
-  duration_s_ = hover_s_ + leg_s_ + (out_and_back_ ? turn_s_ + leg_s_ : 0.0) + hover_s_;
+  duration_s_ = start_s_ + leg_s_ + (out_and_back_ ? turn_s_ + leg_s_ : 0.0) + hover_s_;
   path_length_m_ = distance * (out_and_back_ ? 2 : 1);
 }
 
@@ -116,7 +120,7 @@ Trajectory::Kin Trajectory::kin(double t) const {
     return Kin{x, xd, xdd, yaw_off, 0};
   };
   const double total_arc = static_cast<double>(x_of_s_.size() - 1) * kArcStep;
-  double tau = t - hover_s_;
+  double tau = t - start_s_;
   if (tau < 0) return {x0_, 0, 0, 0, 0};
   if (tau < leg_s_) return along(x_at_arc(leg_distance(tau)), leg_speed(tau), leg_accel(tau), 0);
   tau -= leg_s_;
@@ -142,6 +146,11 @@ void Trajectory::full(double t, Vec3& p, Vec3& v, Vec3& a, Eigen::Quaterniond& q
   p = Vec3(k.x, c, h);
   v = Vec3(k.xd, cd * k.xd, hd);
   a = Vec3(k.xdd, cdd * k.xd * k.xd + cd * k.xdd, hdd);
+  if (sway_s_ > 0) {
+    Vec3 d, dd, ddd;
+    sway(t, d, dd, ddd);
+    p += d, v += dd, a += ddd;
+  }
   // Yaw along the course (ENU heading), roll/pitch from the thrust direction.
   const double yaw = std::atan(cd) + k.yaw_offset;
   const Vec3 thrust = (a + Vec3(0, 0, kGravity)).normalized();  // body up (FLU z)
@@ -155,6 +164,28 @@ void Trajectory::full(double t, Vec3& p, Vec3& v, Vec3& a, Eigen::Quaterniond& q
   // FRD body = FLU with y and z flipped.
   const Eigen::Matrix3d r_frd = r_flu * Eigen::Vector3d(1, -1, -1).asDiagonal();
   q = Eigen::Quaterniond(r_frd).normalized();
+}
+
+void Trajectory::sway(double t, Vec3& d, Vec3& dd, Vec3& ddd) const {
+  d = dd = ddd = Vec3::Zero();
+  const double tau = t - hover_s_;
+  if (sway_s_ <= 0 || tau <= 0 || tau >= sway_s_) return;
+  // Envelope e(u) = r(u / f) r((1 - u) / f), r = smoother, u = tau / sway_s_.
+  const double f = kSwayRampFraction, u = tau / sway_s_;
+  const double a = u / f, b = (1 - u) / f;
+  const double ra = smoother(a), rb = smoother(b), rad = smoother_d(a), rbd = smoother_d(b);
+  const double e = ra * rb;
+  const double e1 = (rad * rb - ra * rbd) / (f * sway_s_);                                              // de/dtau
+  const double e2 = (smoother_dd(a) * rb - 2 * rad * rbd + ra * smoother_dd(b)) / (f * f * sway_s_ * sway_s_);  // d2e/dtau2
+  // The hover heads about downstream (+x): roll from north, pitch from east.
+  const auto axis = [&](double amp, double period, double& s0, double& s1, double& s2) {
+    const double w = kTwoPi / period, sn = std::sin(w * tau), cs = std::cos(w * tau);
+    s0 = amp * e * sn;
+    s1 = amp * (e1 * sn + e * w * cs);
+    s2 = amp * (e2 * sn + 2 * e1 * w * cs - e * w * w * sn);
+  };
+  axis(kSwayPitchAmp_m, kSwayPitchPeriod_s, d.x(), dd.x(), ddd.x());
+  axis(kSwayRollAmp_m, kSwayRollPeriod_s, d.y(), dd.y(), ddd.y());
 }
 
 void Trajectory::pose(double t, Vec3& p, Eigen::Quaterniond& q) const {

@@ -3,6 +3,10 @@
 // 1.5-4.5 m/s with quintic ramps, height 2.5-5.5 m above the water, yaw along
 // the course, roll and pitch from the commanded acceleration (a multirotor's
 // thrust points along a + g). Speed is along the centerline's arc length.
+// With a calibration sway (sway_s > 0) the first hover is followed by sway_s
+// of hovering while swaying sideways and fore-aft (kSway*: +-20 deg of roll,
+// +-16 deg of pitch), the excitation the laser mount's translation along the
+// sweep axis needs to be observable (tools/calibrate_laser); then the legs.
 #pragma once
 
 #include <Eigen/Core>
@@ -21,9 +25,20 @@ struct VehicleState {
   Vec3 w_body;             // [rad/s] FRAME_BODY_FRD
 };
 
+// The calibration sway: a sinusoid in body-lateral and forward position
+// under an envelope that ramps in and out over kSwayRampFraction of it.
+// Amplitudes give the tilt: a = A w^2 = g tan(tilt).
+// +-10 / 8 deg left the axis offset 0.38-3.07 mm off over seeds 1-6, +-20 /
+// 16 deg 0.51-2.46 mm (calibrate_laser.hpp).
+inline constexpr double kSwayRollPeriod_s = 2.0;
+inline constexpr double kSwayRollAmp_m = 0.3616;   // 3.569 m/s^2: 20.0 deg of roll
+inline constexpr double kSwayPitchPeriod_s = 2.6;
+inline constexpr double kSwayPitchAmp_m = 0.4815;  // 2.812 m/s^2: 16.0 deg of pitch
+inline constexpr double kSwayRampFraction = 0.15;
+
 class Trajectory {
  public:
-  Trajectory(const World& world, bool out_and_back, std::uint64_t seed);
+  Trajectory(const World& world, bool out_and_back, std::uint64_t seed, double sway_s = 0.0);
   double duration_s() const { return duration_s_; }
   double path_length_m() const { return path_length_m_; }
   // Position and attitude only (cheap; used per laser step).
@@ -45,6 +60,10 @@ class Trajectory {
   bool out_and_back_;
   double phase_v_, phase_h_;
   double hover_s_ = 2.0;
+  double sway_s_ = 0.0;       // calibration sway after the first hover (0: none)
+  double start_s_ = 2.0;      // the first leg starts: hover_s_ + sway_s_
+  // Sway displacement (east, north) at t and its first two derivatives; zero outside the sway.
+  void sway(double t, Vec3& d, Vec3& dd, Vec3& ddd) const;
   double leg_s_ = 0.0;        // duration of one leg
   double turn_s_ = 8.0;
   double x0_ = 5.0, x1_ = 0.0;

@@ -22,6 +22,7 @@ constexpr double kDeg = std::numbers::pi / 180.0;
 // translation along the sweep axis (only heading changes reveal it) above 3 mm.
 constexpr double kSimDuration_s = 30.0;
 constexpr double kSimCameraRate_hz = 0.5;     // the camera is not used: render as little as allowed
+constexpr double kCalibrationSway_s = 20.0;   // `rivermap sim --calibration-sway 20`
 constexpr double kMaxRotationError_deg = 0.1;
 constexpr double kMaxTranslationError_mm = 3.0;
 constexpr double kMisalignRot_deg = 0.8;      // the simulator's injected misalignment
@@ -33,11 +34,12 @@ constexpr double kObjectiveDelta_m = 0.02;    // fixed Huber scale: costs compar
 constexpr std::size_t kObjectivePlanes = 50000; // per evaluation: 13 of them, kept short
 constexpr double kMaxModelGap_m = 1e-4;       // float cloud coordinates, per-16-step pose interpolation
 
-std::string make_recording(std::uint64_t seed) {
+std::string make_recording(std::uint64_t seed, double sway_s = 0.0) {
   const std::string path = "/tmp/rivermap_calibrate_laser_" + std::to_string(::getpid()) + "_" + std::to_string(seed) + ".mcap";
   sim::SimReport rep;
   const Status st = sim::simulate(sim::SimOptions{.mission = sim::Mission::kSmoke, .seed = seed,
-                                                  .duration_limit_s = kSimDuration_s, .camera_rate_hz = kSimCameraRate_hz},
+                                                  .duration_limit_s = kSimDuration_s, .camera_rate_hz = kSimCameraRate_hz,
+                                                  .calibration_sway_s = sway_s},
                                   path, &rep);
   EXPECT_TRUE(st.is_ok()) << st.to_string();
   return path;
@@ -123,6 +125,18 @@ TEST(CalibrateLaser, Seed2RecoversMount) {
   Dataset data;
   load(make_recording(2), data);
   check_recovery(2, data);
+}
+
+// With the calibration sway (20 s of +-20 deg roll, +-16 deg pitch after the
+// first hover; the 25 s stretch from where it starts) the translation along
+// the sweep axis is observable and estimated: within 3 mm like the rest (the
+// level flight of Seed1* holds it, 6.79 mm off).
+TEST(CalibrateLaser, Seed1WithTheCalibrationSwayRecoversTheAxisTranslationToo) {
+  Dataset data;
+  load(make_recording(1, kCalibrationSway_s), data);
+  const Calibration cal = check_recovery(1, data);
+  EXPECT_FALSE(cal.axis_translation_held);
+  EXPECT_LE(mount_error(cal.estimate, *data.truth).axis_mm, kMaxTranslationError_mm);
 }
 
 }  // namespace

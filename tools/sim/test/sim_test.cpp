@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <fstream>
 #include <numbers>
 #include <string>
@@ -256,6 +257,51 @@ TEST(Trajectory, FlightIsWithinTheMissionEnvelopeAndSelfConsistent) {
   const VehicleState cruise = traj.state(30.0);
   const Vec3 fwd = cruise.q * Vec3::UnitX();
   EXPECT_NEAR(std::atan2(fwd.y(), fwd.x()), std::atan(w.centerline_dy(cruise.p.x())), 0.02);
+}
+
+// The calibration sway: in place (the hover point +- the amplitudes), tilted
+// by the thrust to the designed roll and pitch, its velocity and acceleration
+// the derivatives of its position, and the flight after it the same flight
+// sway_s later.
+TEST(Trajectory, CalibrationSwayTiltsInPlaceThenFliesTheSameMission) {
+  World w(WorldParams{.length_m = 300, .seed = 4});
+  const Trajectory plain(w, false, 4), swaying(w, false, 4, 20.0);
+  EXPECT_NEAR(swaying.duration_s(), plain.duration_s() + 20.0, 1e-9);
+  const VehicleState still = plain.state(1.0);
+  double max_roll_deg = 0, max_pitch_deg = 0, max_offset_m = 0;
+  for (double t = 0; t <= 24.0; t += 0.01) {
+    const VehicleState s = swaying.state(t);
+    const Vec3 up_body = s.q * Vec3(0, 0, -1);  // FRD -z in the world
+    const Vec3 fwd = s.q * Vec3::UnitX();
+    const Vec3 left = s.q * Vec3(0, -1, 0);
+    max_pitch_deg = std::max(max_pitch_deg, std::fabs(std::asin(fwd.z())) * 180 / M_PI);
+    max_roll_deg = std::max(max_roll_deg, std::fabs(std::asin(left.z())) * 180 / M_PI);
+    if (t <= 22.0) max_offset_m = std::max(max_offset_m, (s.p - still.p).head<2>().norm());
+    // Thrust along a + g: the tilt is the acceleration's.
+    ASSERT_NEAR((up_body - (s.a + Vec3(0, 0, 9.80665)).normalized()).norm(), 0.0, 1e-9) << t;
+    if (t > 22.0) continue;  // the legs' tabulated arc length has its own (coarser) derivative test above
+    const double h = 1e-4;
+    const VehicleState s0 = swaying.state(t - h), s1 = swaying.state(t + h);
+    ASSERT_NEAR(((s1.p - s0.p) / (2 * h) - s.v).norm(), 0.0, 1e-6) << t;
+    ASSERT_NEAR(((s1.v - s0.v) / (2 * h) - s.a).norm(), 0.0, 1e-4) << t;  // the jerk steps where the ramps end
+  }
+  // The design's 20 and 16 deg, plus what the envelope's own acceleration and
+  // the other axis's tilt add at their peaks.
+  std::printf("calibration sway: max roll %.3f deg, max pitch %.3f deg, max offset %.3f m\n", max_roll_deg,
+              max_pitch_deg, max_offset_m);
+  EXPECT_GT(max_roll_deg, 19.5);
+  EXPECT_LT(max_roll_deg, 21.5);
+  EXPECT_GT(max_pitch_deg, 15.5);
+  EXPECT_LT(max_pitch_deg, 17.5);
+  EXPECT_LE(max_offset_m, std::hypot(kSwayRollAmp_m, kSwayPitchAmp_m) + 1e-9);
+  // Before the sway and after it: the plain mission's states, shifted by 20 s.
+  EXPECT_NEAR((swaying.state(1.0).p - plain.state(1.0).p).norm(), 0.0, 1e-12);
+  for (double t = 2.5; t < plain.duration_s(); t += 7.3) {
+    const VehicleState a = plain.state(t), b = swaying.state(t + 20.0);
+    // The height wave runs on mission time: only x, y and the heading carry over.
+    EXPECT_NEAR((a.p.head<2>() - b.p.head<2>()).norm(), 0.0, 1e-9) << t;
+    EXPECT_NEAR((a.q * Vec3::UnitX() - b.q * Vec3::UnitX()).head<2>().norm(), 0.0, 2e-2) << t;
+  }
 }
 
 std::string temp_path(const std::string& name) {
