@@ -55,8 +55,8 @@
 //   error (6.8 and 4.4 mm, the injected misalignment's axis component).
 // - the same with the 20 s calibration sway, seeds 1-6: 0.0404-0.0457 deg,
 //   0.52-2.46 mm, nearly all along the axis (block jackknife sigma of tau_x
-//   0.60-1.35 mm), 6.0-10.3 s CPU. (At +-10 / 8 deg: 0.38-3.07 mm; a 40 s
-//   sway at that tilt, seeds 1 and 5: 2.67 and 2.41 mm.)
+//   0.60-1.35 mm), 6.0-10.3 s CPU. (At +-10 / 8 deg: 0.41-3.08 mm; a 40 s
+//   sway at that tilt, seeds 1 and 5: 2.68 and 2.43 mm.)
 #pragma once
 
 #include <Eigen/Core>

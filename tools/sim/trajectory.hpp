@@ -25,11 +25,11 @@ struct VehicleState {
   Vec3 w_body;             // [rad/s] FRAME_BODY_FRD
 };
 
-// The calibration sway: a sinusoid in body-lateral and forward position
-// under an envelope that ramps in and out over kSwayRampFraction of it.
-// Amplitudes give the tilt: a = A w^2 = g tan(tilt).
-// +-10 / 8 deg left the axis offset 0.38-3.07 mm off over seeds 1-6, +-20 /
-// 16 deg 0.51-2.46 mm (calibrate_laser.hpp).
+// The calibration sway: sinusoids in north (sideways at the start's heading:
+// roll) and east (fore-aft: pitch) position under an envelope that ramps in
+// and out over kSwayRampFraction of it. Amplitudes give the tilt: a = A w^2 =
+// g tan(tilt). After +-10 / 8 deg the mount estimate was 0.41-3.08 mm off
+// over seeds 1-6, after +-20 / 16 deg 0.52-2.46 mm (calibrate_laser.hpp).
 inline constexpr double kSwayRollPeriod_s = 2.0;
 inline constexpr double kSwayRollAmp_m = 0.3616;   // 3.569 m/s^2: 20.0 deg of roll
 inline constexpr double kSwayPitchPeriod_s = 2.6;
@@ -62,7 +62,7 @@ class Trajectory {
   double hover_s_ = 2.0;
   double sway_s_ = 0.0;       // calibration sway after the first hover (0: none)
   double start_s_ = 2.0;      // the first leg starts: hover_s_ + sway_s_
-  // Sway displacement (east, north) at t and its first two derivatives; zero outside the sway.
+  // Sway displacement (east, north, 0) at t and its first two derivatives; zero outside the sway.
   void sway(double t, Vec3& d, Vec3& dd, Vec3& ddd) const;
   double leg_s_ = 0.0;        // duration of one leg
   double turn_s_ = 8.0;
