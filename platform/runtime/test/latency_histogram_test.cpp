@@ -33,6 +33,14 @@ TEST(LatencyHistogram, AFiveMillisecondGoalIsResolvedTo33Microseconds) {
   for (int k = 0; k < 99; ++k) h.add(4'900'000);
   h.add(9'000'000);
   EXPECT_LT(h.quantile_ns(0.99), 5'000'000u);  // the p99 of these is shown under 5 ms
+  // And one just over the goal is reported just over it: 5.010 ms reads as
+  // 5.0135 ms (with 16 sub-buckets it read 5.2429 ms: 4.86 % over the goal).
+  // (One slow sample keeps the quantile off the clamp to the maximum.)
+  LatencyHistogram over;
+  for (int k = 0; k < 99; ++k) over.add(5'010'000);
+  over.add(9'000'000);
+  EXPECT_EQ(over.quantile_ns(0.5), 5'013'503u);
+  EXPECT_GT(over.quantile_ns(0.99), 5'000'000u);
 }
 
 TEST(LatencyHistogram, QuantilesOfOneToAThousand) {
